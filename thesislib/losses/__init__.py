@@ -1,0 +1,1 @@
+"""Losses, one file per task (segmentation, yolo, siamrpn, depth)."""

@@ -1,0 +1,1 @@
+"""Metrics, one file per task: segmentation IoU, detection mAP, CLEAR-MOT, depth and distance errors."""

@@ -1,0 +1,1 @@
+"""Multi-vehicle tracking: Hungarian assignment, track management, the SiamRPN tracker."""
