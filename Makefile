@@ -1,0 +1,32 @@
+# thesislib: `make book` builds the book, `make test` runs every test (notebooks included).
+# Both first create .venv and install the pinned requirements (once; again when they change).
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: setup test book notebooks sync clean
+
+setup: $(STAMP)
+
+$(STAMP): requirements.txt constraints.txt pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --disable-pip-version-check -q -r requirements.txt -c constraints.txt
+	$(PY) -m pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+test: setup
+	$(PY) -m pytest
+
+book: setup
+	$(VENV)/bin/jupyter-book build -W -n --keep-going .
+
+# After an intended change to a notebook's .py: pair, execute and store the outputs that
+# nbval compares against (see README, "Changing a notebook").
+notebooks: setup
+	$(VENV)/bin/jupytext --sync notebooks/*.py
+	$(VENV)/bin/jupytext --execute --set-kernel python3 notebooks/*.py --to ipynb
+	$(VENV)/bin/jupytext --sync notebooks/*.py
+
+clean:
+	rm -rf _build

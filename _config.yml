@@ -1,0 +1,40 @@
+# Jupyter Book 1.x configuration. Build with `make book`
+# (jupyter-book build -W -n --keep-going .: warnings, broken references and notebook errors fail).
+title: Vehicle-Related Scene Understanding Using Deep Learning
+author: the thesislib authors
+copyright: "2026"
+only_build_toc_files: true
+exclude_patterns: [.venv, _build, "**.ipynb_checkpoints", tests, thesislib, benchmarks, results, "notebooks/*.py", README.md]
+
+execute:
+  # Notebooks are re-executed when their code changes; outputs are cached in _build.
+  execute_notebooks: cache
+  timeout: 900
+  allow_errors: false
+  stderr_output: show
+
+parse:
+  myst_enable_extensions: [amsmath, dollarmath, colon_fence, deflist]
+
+bibtex_bibfiles:
+  - book/references.bib
+
+sphinx:
+  config:
+    bibtex_reference_style: author_year
+    nb_execution_raise_on_error: true
+    nb_execution_show_tb: true
+    numfig: true
+    math_numfig: true
+    suppress_warnings: ["mystnb.unknown_mime_type"]
+    html_show_copyright: false
+
+html:
+  use_repository_button: false
+  use_issues_button: false
+  home_page_in_navbar: true
+
+launch_buttons:
+  notebook_interface: classic
+  binderhub_url: ""
+  colab_url: ""
