@@ -25,7 +25,9 @@ book: setup
 # nbval compares against (see README, "Changing a notebook").
 notebooks: setup
 	$(VENV)/bin/jupytext --sync notebooks/*.py
-	$(VENV)/bin/jupytext --execute --set-kernel python3 notebooks/*.py --to ipynb
+	for nb in notebooks/*.ipynb; do \
+	  $(VENV)/bin/jupyter nbconvert --to notebook --execute --inplace --ExecutePreprocessor.timeout=900 $$nb || exit 1; \
+	done
 	$(VENV)/bin/jupytext --sync notebooks/*.py
 
 clean:
