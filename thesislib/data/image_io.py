@@ -80,7 +80,7 @@ def read_depth_png(path: str | os.PathLike) -> np.ndarray:
 def write_depth_png(path: str | os.PathLike, depth: np.ndarray) -> Path:
     """Write ``[H, W]`` metres as a KITTI depth PNG: ``round(d * 256)``, clipped to 65535.
 
-    NaN, negative and zero depths are written as 0 ("no measurement"). The round trip
+    NaN, infinite, negative and zero depths are written as 0 ("no measurement"). The round trip
     error is at most 1/512 m for 1/512 <= d <= 255.99 m; a positive depth under 1/512 m
     becomes 0 and anything beyond 65535/256 m saturates.
     """

@@ -46,7 +46,10 @@ def read_calib(path: str | os.PathLike) -> dict[str, np.ndarray]:
         for lineno, line in enumerate(f, start=1):
             if not line.strip():
                 continue
-            key, _, rest = line.partition(":") if ":" in line else line.strip().partition(" ")
+            if ":" in line:
+                key, rest = line.split(":", 1)
+            else:
+                key, rest = (line.split(None, 1) + [""])[:2]
             key = key.strip()
             try:
                 values = np.array(rest.split(), dtype=np.float64)
