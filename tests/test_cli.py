@@ -1,0 +1,72 @@
+"""thesislib.cli: ``--config file.yaml key=value`` parsing and ``python -m thesislib info``."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from thesislib.cli import COMMANDS, ConfigError, build_parser, parse_overrides
+from thesislib.engine import TrainConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_overrides_are_typed():
+    config = parse_overrides(TrainConfig, overrides=[
+        "max_steps=5", "lr=1e-4", "momentum=1", "progress=false", "betas=[0.8, 0.99]",
+        "grad_clip=null", "checkpoint_dir=runs/x", "optimizer=sgd"])
+    assert config.max_steps == 5 and isinstance(config.max_steps, int)
+    assert config.lr == 1e-4 and isinstance(config.lr, float)  # YAML alone reads "1e-4" as text
+    assert config.momentum == 1.0 and isinstance(config.momentum, float)
+    assert config.progress is False and config.betas == (0.8, 0.99)
+    assert config.grad_clip is None and config.checkpoint_dir == "runs/x" and config.optimizer == "sgd"
+
+
+def test_yaml_file_then_overrides(tmp_path):
+    path = tmp_path / "run.yaml"
+    path.write_text("max_steps: 50\nlr: 1.0\noptimizer: adadelta\n")
+    config = parse_overrides(TrainConfig, path, ["lr=0.5"])
+    assert (config.max_steps, config.lr, config.optimizer) == (50, 0.5, "adadelta")
+    assert config.batch_size == TrainConfig().batch_size
+
+
+def test_unknown_key_names_it_and_lists_valid_keys(tmp_path):
+    with pytest.raises(ConfigError, match=r"unknown TrainConfig key\(s\) max_step;.*valid keys: max_steps, batch_size"):
+        parse_overrides(TrainConfig, overrides=["max_step=3"])
+    path = tmp_path / "bad.yaml"
+    path.write_text("learning_rate: 0.1\n")
+    with pytest.raises(ConfigError, match="learning_rate"):
+        parse_overrides(TrainConfig, path)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("max_steps=abc", "max_steps='abc': expected int"),
+    ("max_steps=2.5", "expected int"),
+    ("progress=3", "expected bool"),
+    ("betas=[0.9]", "expected 2 values"),
+    ("lr", "not of the form key=value"),
+    ("optimizer=rmsprop", "optimizer 'rmsprop' unknown"),
+])
+def test_bad_values_are_refused(override, message):
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("(", r"\(")):
+        parse_overrides(TrainConfig, overrides=[override])
+
+
+def test_commands_table_builds_subparsers():
+    names = [c.name for c in COMMANDS]
+    assert "info" in names
+    assert build_parser().parse_args(["info", "--json"]).json is True
+
+
+def test_python_m_thesislib_info_runs():
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    result = subprocess.run([sys.executable, "-m", "thesislib", "info", "--json"], cwd=ROOT, env=env,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    info = json.loads(result.stdout)
+    assert {"thesislib", "torch", "numpy", "python", "models"} <= info.keys()
+    assert isinstance(info["models"], list)
