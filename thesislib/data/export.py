@@ -20,9 +20,10 @@ Conventions, where the real formats need a value SynthRoad does not have:
 * **Depth PNG** (``depth_2/``): the exact depth in KITTI's 16-bit format, with sky pixels
   and anything at or beyond ``SKY_DEPTH`` or the PNG's 256 m range written as 0 = "no
   measurement": those values are not measurements, and a saturated value would be wrong.
-* **Semantic maps** (``semantic/``): uint8 indices into ``SEMANTIC_CLASSES`` (255 =
-  ignore) as lossless PNG. This is SynthRoad's own layer, not the KITTI semantics
-  benchmark's Cityscapes labelIds.
+* **Semantic maps** (``semantic_thesis/``): uint8 indices into ``SEMANTIC_CLASSES`` (255 =
+  ignore) as lossless PNG. This is SynthRoad's own layer; the folder is not called
+  ``semantic/`` because the KITTI semantics benchmark's folder of that name holds
+  Cityscapes labelIds.
 * **MOTChallenge**: the 10-column MOT15 layout ``frame, id, x, y, w, h, conf, -1, -1, -1``
   with 1-based frames (the sequence's first frame is 1), ids = SynthRoad track ids, conf 1; JPEG
   frames in ``img1/`` as MOTChallenge ships them (lossy; use the KITTI tracking export
@@ -109,7 +110,7 @@ def measured_depth(frame: Frame) -> np.ndarray:
 def export_kitti(synth, root: str | os.PathLike, n: int, start: int = 0) -> Path:
     """Write frames ``start .. start + n - 1`` as a KITTI object training split.
 
-    Writes ``root/training/{image_2,label_2,calib,depth_2,semantic}/%06d.*``, read back
+    Writes ``root/training/{image_2,label_2,calib,depth_2,semantic_thesis}/%06d.*``, read back
     by ``KittiObjectDataset(root)``.
 
     Returns:
@@ -124,7 +125,7 @@ def export_kitti(synth, root: str | os.PathLike, n: int, start: int = 0) -> Path
         write_object_labels(folder / "label_2" / f"{name}.txt", frame_objects(frame))
         write_calib(folder / "calib" / f"{name}.txt", frame_calib(frame))
         write_depth_png(folder / "depth_2" / f"{name}.png", measured_depth(frame))
-        write_label_png(folder / "semantic" / f"{name}.png", frame.semantic)
+        write_label_png(folder / "semantic_thesis" / f"{name}.png", frame.semantic)
     return root
 
 

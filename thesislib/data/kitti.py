@@ -41,7 +41,8 @@ OBJECT_LAYOUT = """\
     calib/000000.txt ...     calibration
     velodyne/000000.bin ...  lidar scans (optional)
     depth_2/000000.png ...   16-bit depth PNGs (optional, SynthRoad exports)
-    semantic/000000.png ...  uint8 six-class label maps (optional, SynthRoad exports)"""
+    semantic_thesis/000000.png ... uint8 six-class label maps (optional; SynthRoad writes them.
+        Not KITTI-semantics' own `semantic/`, which holds Cityscapes labelIds)"""
 TRACKING_LAYOUT = """\
 <root>/                            KITTI tracking benchmark (data_tracking_*.zip unpacked)
   <split>/                         'training' or 'testing'
@@ -113,7 +114,7 @@ class KittiObjectDataset:
             calib=read_calib(self.folder / "calib" / f"{frame_id}.txt"),
             velodyne=self._optional("velodyne", frame_id, ".bin", read_velodyne),
             depth=self._optional("depth_2", frame_id, ".png", read_depth_png),
-            semantic=self._optional("semantic", frame_id, ".png", read_label_png),
+            semantic=self._optional("semantic_thesis", frame_id, ".png", read_label_png),
         )
 
 
