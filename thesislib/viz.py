@@ -85,7 +85,8 @@ def _legend(ax, names, colours):
 
 def show_frame(frame: Frame, max_depth: float = 80.0, title: str | None = None) -> plt.Figure:
     """The four ground-truth layers of one frame: image, boxes with distances, semantics, depth."""
-    fig, axes = plt.subplots(2, 2, figsize=(11, 3.9 * frame.image.shape[0] / frame.image.shape[1] * 2 + 0.8))
+    height, width = frame.image.shape[:2]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 2 * 5.5 * height / width + 1.2))
     panels = [
         (frame.image, "image"),
         (draw_boxes(frame.image, frame.boxes, frame.labels, frame_captions(frame)), "boxes, track ids, distances"),
