@@ -4,7 +4,7 @@ title: Vehicle-Related Scene Understanding Using Deep Learning
 author: the thesislib authors
 copyright: "2026"
 only_build_toc_files: true
-exclude_patterns: [.venv, _build, "**.ipynb_checkpoints", tests, thesislib, benchmarks, results, "notebooks/*.py", README.md]
+exclude_patterns: [.venv, _build, .pytest_cache, .ci, .git, "**.ipynb_checkpoints", tests, thesislib, benchmarks, results, "notebooks/*.py", README.md]
 
 execute:
   # Notebooks are re-executed when their code changes; outputs are cached in _build.
