@@ -2,7 +2,8 @@
 
 Every model family lives in one file of this package and registers its variants with
 :func:`register`; ``models.available()`` lists the names (lower-case, with dashes).
+Importing a family module registers its names, so each is imported here.
 """
-from thesislib.models.registry import available, create, register
+from thesislib.models.registry import ModelInfo, available, create, info, register
 
-__all__ = ["available", "create", "register"]
+__all__ = ["ModelInfo", "available", "create", "info", "register"]
