@@ -1,0 +1,125 @@
+"""``metrics.clear_mot`` against py-motmetrics: its published MOTChallenge values and its
+accumulator on sequences neither has seen."""
+import json
+
+import motmetrics as mm
+import numpy as np
+import pytest
+import torch
+import torchvision
+
+from thesislib.data import mot, sample_path
+from thesislib.metrics import clear_mot
+from thesislib.metrics.tracking import box_iou_xywh
+
+EXPECTED = json.loads(sample_path("mot_motmetrics", "expected_metrics.json").read_text())
+KEYS = {"IDF1": "idf1", "IDP": "idp", "IDR": "idr", "recall": "recall", "precision": "precision",
+        "num_unique_objects": "num_unique_objects", "MT": "mostly_tracked", "PT": "partially_tracked",
+        "ML": "mostly_lost", "FP": "num_false_positives", "FN": "num_misses", "IDSW": "num_switches",
+        "FM": "num_fragmentations", "MOTA": "mota", "MOTP_distance": "motp"}
+
+
+@pytest.mark.parametrize("sequence", ["TUD-Campus", "TUD-Stadtmitte"])
+def test_published_motchallenge_values(sequence):
+    gt = mot.read_mot(sample_path("mot_motmetrics", sequence, "gt.txt"))
+    hyp = mot.read_mot(sample_path("mot_motmetrics", sequence, "test.txt"))
+    result = clear_mot(gt, hyp, iou_threshold=0.5)
+    expected = dict(zip(EXPECTED["columns"], EXPECTED[sequence]))
+    for ours, theirs in KEYS.items():
+        assert result[ours] == pytest.approx(expected[theirs], abs=1e-6 if isinstance(result[ours], float) else 0), ours
+    devkit = EXPECTED["motchallenge_matlab_devkit_reference_from_motmetrics_README"][sequence]
+    assert round(100 * result["MOTP"], 1) == devkit["MOTP"]  # overlap, as the devkit reports it
+
+
+def _random_sequence(rng, n_frames=60, n_objects=8):
+    """Ground truth of moving boxes, and a tracker output with noise, misses, false alarms,
+    identity swaps and re-labelled fragments."""
+    gt, hyp = [], []
+    start = rng.integers(0, n_frames // 2, n_objects)
+    length = rng.integers(5, n_frames, n_objects)
+    pos = rng.uniform(0, 300, (n_objects, 2))
+    vel = rng.normal(0, 3, (n_objects, 2))
+    size = rng.uniform(20, 60, (n_objects, 2))
+    hyp_id = np.arange(n_objects) + 100
+    for f in range(1, n_frames + 1):
+        if rng.random() < 0.05:  # two tracker ids swap
+            a, b = rng.choice(n_objects, 2, replace=False)
+            hyp_id[[a, b]] = hyp_id[[b, a]]
+        for k in range(n_objects):
+            if not start[k] <= f < start[k] + length[k]:
+                continue
+            box = np.r_[pos[k] + vel[k] * f, size[k]]
+            gt.append([f, k + 1, *box])
+            if rng.random() < 0.85:
+                noisy = box + np.r_[rng.normal(0, 0.15, 2) * size[k], rng.normal(0, 0.1, 2) * size[k]]
+                hyp.append([f, hyp_id[k], *noisy[:2], *np.abs(noisy[2:])])
+            if rng.random() < 0.02:
+                hyp_id[k] = hyp_id.max() + 1  # the tracker starts a new id for this object
+        for _ in range(rng.poisson(0.5)):
+            hyp.append([f, rng.integers(500, 505), *rng.uniform(0, 300, 2), *rng.uniform(20, 60, 2)])
+    hyp = np.array(hyp)
+    _, first = np.unique(hyp[:, :2], axis=0, return_index=True)  # a false alarm id once per frame
+    return np.array(gt), hyp[np.sort(first)]
+
+
+def _motmetrics(gt, hyp, threshold):
+    acc = mm.MOTAccumulator()
+    for f in np.union1d(gt[:, 0], hyp[:, 0]):
+        a, b = gt[gt[:, 0] == f], hyp[hyp[:, 0] == f]
+        a, b = a[np.argsort(a[:, 1])], b[np.argsort(b[:, 1])]
+        dist = 1 - box_iou_xywh(a[:, 2:6], b[:, 2:6])
+        acc.update(a[:, 1], b[:, 1], np.where(dist > 1 - threshold, np.nan, dist), frameid=int(f))
+    names = list(KEYS.values())
+    return mm.metrics.create().compute(acc, metrics=names, name="seq").iloc[0]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_agrees_with_motmetrics_on_unseen_sequences(seed):
+    rng = np.random.default_rng(seed)
+    gt, hyp = _random_sequence(rng)
+    threshold = 0.5 if seed % 2 == 0 else 0.3
+    ours, theirs = clear_mot(gt, hyp, iou_threshold=threshold), _motmetrics(gt, hyp, threshold)
+    assert ours["IDSW"] > 0 and ours["FP"] > 0 and ours["FN"] > 0, "the sequence must exercise every event"
+    for key in ("FP", "FN", "IDSW", "FM", "MT", "PT", "ML", "num_unique_objects"):
+        assert ours[key] == theirs[KEYS[key]], key
+    for key in ("MOTA", "MOTP_distance", "IDF1", "IDP", "IDR", "recall", "precision"):
+        assert ours[key] == pytest.approx(theirs[KEYS[key]], abs=1e-6), key
+
+
+def test_box_iou_matches_torchvision():
+    rng = np.random.default_rng(0)
+    a, b = rng.uniform(0, 50, (20, 4)), rng.uniform(0, 50, (30, 4))
+    xyxy = lambda boxes: torch.tensor(np.c_[boxes[:, :2], boxes[:, :2] + boxes[:, 2:]])
+    np.testing.assert_allclose(box_iou_xywh(a, b), torchvision.ops.box_iou(xyxy(a), xyxy(b)).numpy(), atol=1e-12)
+
+
+def test_perfect_tracking_and_row_order():
+    gt, _ = _random_sequence(np.random.default_rng(3))
+    perfect = clear_mot(gt, gt)
+    assert perfect["MOTA"] == 1.0 and perfect["MOTP"] == pytest.approx(1.0) and perfect["IDF1"] == 1.0
+    assert perfect["FP"] == perfect["FN"] == perfect["IDSW"] == perfect["FM"] == perfect["ML"] == 0
+    shuffled = gt[np.random.default_rng(4).permutation(len(gt))]
+    assert clear_mot(shuffled, gt) == perfect  # frames out of order are sorted, not misread
+
+
+def test_empty_hypotheses_and_unmatched_tracks():
+    gt, _ = _random_sequence(np.random.default_rng(5))
+    nothing = clear_mot(gt, np.zeros((0, 6)))
+    assert nothing["FN"] == len(gt) and nothing["MOTA"] == 0.0 and nothing["ML"] == nothing["num_unique_objects"]
+    assert np.isnan(nothing["MOTP"]), "MOTP without matches is undefined, not 0"
+    ghost = np.array([[1, 99, 1000, 1000, 10, 10]])  # a track that never meets any object
+    assert clear_mot(gt, ghost)["FP"] == 1
+
+
+def test_bad_input_is_named():
+    good = np.array([[1, 1, 0, 0, 10, 10], [1, 2, 20, 0, 10, 10]], dtype=float)
+    with pytest.raises(ValueError, match="id 1 appears more than once in frame 1"):
+        clear_mot(np.array([[1, 1, 0, 0, 10, 10], [1, 1, 5, 5, 10, 10]]), good)
+    with pytest.raises(ValueError, match="negative width or height"):
+        clear_mot(good, np.array([[1, 1, 0, 0, -10, 10]]))
+    with pytest.raises(ValueError, match="NaN"):
+        clear_mot(good, np.array([[1, 1, np.nan, 0, 10, 10]]))
+    with pytest.raises(ValueError, match="gt holds no box"):
+        clear_mot(np.zeros((0, 6)), good)
+    with pytest.raises(ValueError, match="frame, id, x, y, w, h"):
+        clear_mot(good[:, :4], good)

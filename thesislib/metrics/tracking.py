@@ -1,0 +1,200 @@
+"""CLEAR-MOT and identity metrics for multi-object tracking (thesis §3.2.2, Eq. 3.37–3.38).
+
+``clear_mot(gt, hyp)`` follows the CLEAR-MOT protocol (Bernardin & Stiefelhagen 2008) as
+py-motmetrics implements it, so its numbers can be checked against that library and
+against the MOTChallenge values it publishes. Frame by frame:
+
+1. an object keeps the hypothesis it was last matched to, if that hypothesis is present,
+   still overlaps it by at least ``iou_threshold`` and was not kept by another object
+   (objects are visited in ascending id order; py-motmetrics visits them in file order,
+   which is the same for files sorted by frame and id);
+2. the remaining objects and hypotheses are matched by a minimum-cost assignment on
+   ``1 - IoU`` among pairs with IoU ≥ ``iou_threshold`` (most matches first, then least cost);
+3. a match whose object was last matched to another hypothesis is an identity switch;
+   unmatched objects are misses (FN), unmatched hypotheses false positives (FP).
+
+Where the two reference implementations differ, and what this one reports:
+
+* **MOTP** — py-motmetrics reports the mean *distance* ``1 - IoU`` of matched pairs (lower is
+  better); the MOTChallenge devkit and TrackEval report the mean *overlap* (higher is better).
+  ``MOTP`` here is the overlap, Eq. 3.38 with overlap as the measure; ``MOTP_distance`` is
+  py-motmetrics' number.
+* **MT / PT / ML** — an object is mostly tracked when it is matched in at least 80 % of the
+  frames it appears in and mostly lost below 20 %: py-motmetrics' ``>=``. TrackEval counts MT
+  with a strict ``> 0.8``, so it can report one MT fewer.
+* **IDSW** — counted against the object's *last* matched hypothesis, however many frames ago
+  (py-motmetrics with its default unlimited switch time). TrackEval's CLEAR also compares
+  with the last match; the MOTChallenge Matlab devkit compares with the previous frame only.
+* **FM** — the number of times an object's track goes from matched to missed between its
+  first and last match (py-motmetrics' ``num_fragmentations``).
+* **IDF1** — the global one-to-one identity matching of Ristani et al. (2016) that maximises
+  the frames where matched identities overlap by at least ``iou_threshold``.
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+__all__ = ["clear_mot", "box_iou_xywh"]
+
+_COLUMNS = ("frame", "id", "x", "y", "w", "h")
+_PANDAS_NAMES = {"frame": ("frame", "FrameId"), "id": ("id", "Id"), "x": ("x", "X"), "y": ("y", "Y"),
+                 "w": ("w", "Width"), "h": ("h", "Height")}
+
+
+def _as_table(table, name: str) -> np.ndarray:
+    """``[N, 6]`` float64 frame, id, x, y, w, h from an array (MOTChallenge column order, as
+    ``thesislib.data.mot.read_mot`` returns) or a pandas table with those columns."""
+    if hasattr(table, "columns"):  # a pandas DataFrame, possibly indexed by (FrameId, Id)
+        frame = table.reset_index()
+        picked = []
+        for column in _COLUMNS:
+            found = [c for c in _PANDAS_NAMES[column] if c in frame.columns]
+            if not found:
+                raise ValueError(f"{name}: table has no column {column!r} (columns: {list(frame.columns)})")
+            picked.append(frame[found[0]].to_numpy(dtype=np.float64))
+        array = np.stack(picked, axis=1) if picked[0].size else np.zeros((0, 6))
+    else:
+        array = np.asarray(table, dtype=np.float64)
+        if array.size == 0:
+            array = array.reshape(0, 6)
+        if array.ndim != 2 or array.shape[1] < 6:
+            raise ValueError(f"{name}: expected rows of frame, id, x, y, w, h; got shape {array.shape}")
+        array = array[:, :6]
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name}: holds NaN or infinite values (row {np.flatnonzero(~np.isfinite(array).all(1))[0]})")
+    bad = np.flatnonzero((array[:, 4] < 0) | (array[:, 5] < 0))
+    if len(bad):
+        raise ValueError(f"{name}: negative width or height in row {bad[0]}: {array[bad[0]].tolist()}")
+    keys = array[:, :2]
+    _, first, counts = np.unique(keys, axis=0, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        frame, ident = keys[first[np.argmax(counts > 1)]]
+        raise ValueError(f"{name}: id {ident:g} appears more than once in frame {frame:g}")
+    return array[np.lexsort((array[:, 1], array[:, 0]))]  # frames in order, ids sorted within
+
+
+def box_iou_xywh(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of boxes ``[N, 4]`` × ``[M, 4]`` given as x, y (top left), width, height → ``[N, M]``."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    lo = np.maximum(a[:, None, :2], b[None, :, :2])
+    hi = np.minimum(a[:, None, :2] + a[:, None, 2:], b[None, :, :2] + b[None, :, 2:])
+    inter = np.prod(np.clip(hi - lo, 0, None), axis=2)
+    union = a[:, None, 2] * a[:, None, 3] + b[None, :, 2] * b[None, :, 3] - inter
+    return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+
+
+def _most_matches_least_cost(dist: np.ndarray, valid: np.ndarray):
+    """Assignment that first maximises the number of valid pairs, then minimises their cost:
+    invalid pairs cost more than any full set of valid ones could save."""
+    if not valid.any():
+        return []
+    large = 2 * min(dist.shape) * (np.abs(dist[valid]).max() + 1) + 1
+    rows, cols = linear_sum_assignment(np.where(valid, dist, large))
+    return [(r, c) for r, c in zip(rows, cols) if valid[r, c]]
+
+
+def clear_mot(gt, hyp, iou_threshold: float = 0.5) -> dict:
+    """CLEAR-MOT (MOTA Eq. 3.37, MOTP Eq. 3.38), track-quality and identity metrics.
+
+    Args:
+        gt, hyp: ground truth and tracker output, one row per box: ``[N, >=6]`` arrays with
+            columns frame, id, x, y, w, h (MOTChallenge order; extra columns are ignored) or
+            pandas tables with those columns (py-motmetrics' ``FrameId, Id, X, Y, Width,
+            Height`` names work too). Rows may come in any order.
+        iou_threshold: a hypothesis can match an object only with IoU ≥ this.
+
+    Returns:
+        dict with ``MOTA``, ``MOTP`` (mean IoU of matches), ``MOTP_distance`` (mean 1 − IoU,
+        py-motmetrics' MOTP), ``FP``, ``FN``, ``IDSW``, ``FM``, ``MT``, ``PT``, ``ML``,
+        ``IDF1``, ``IDP``, ``IDR``, ``precision``, ``recall``, ``num_objects`` (ground-truth
+        boxes), ``num_predictions``, ``num_matches``, ``num_unique_objects``, ``num_frames``.
+        ``MOTP`` and ``MOTP_distance`` are NaN when nothing matched (undefined, not zero).
+
+    Raises:
+        ValueError: an id appears twice in one frame, a width or height is negative, a value
+            is NaN, the table lacks a column, or ``gt`` holds no box (MOTA is undefined).
+    """
+    gt, hyp = _as_table(gt, "gt"), _as_table(hyp, "hyp")
+    if len(gt) == 0:
+        raise ValueError("gt holds no box: MOTA and the other ratios are undefined")
+    gt_frames = {f: gt[gt[:, 0] == f] for f in np.unique(gt[:, 0])}
+    hyp_frames = {f: hyp[hyp[:, 0] == f] for f in np.unique(hyp[:, 0])}
+    empty = np.zeros((0, 6))
+    last_match: dict[float, float] = {}
+    status = defaultdict(list)  # object id -> per-frame True (matched) / False (missed)
+    fp = fn = switches = 0
+    distances = []
+    for frame in sorted(set(gt_frames) | set(hyp_frames)):
+        objects, hyps = gt_frames.get(frame, empty), hyp_frames.get(frame, empty)
+        iou = box_iou_xywh(objects[:, 2:6], hyps[:, 2:6])
+        dist = 1.0 - iou
+        valid = dist <= 1.0 - iou_threshold
+        matches, taken = [], set()
+        for i, o in enumerate(objects[:, 1]):  # 1. keep last correspondences that are still valid
+            j = np.flatnonzero(hyps[:, 1] == last_match.get(o, np.nan))
+            # two objects can share a last hypothesis (it switched); the first in id order keeps it
+            if len(j) and j[0] not in taken and valid[i, j[0]]:
+                matches.append((i, j[0]))
+                taken.add(j[0])
+        free_rows = np.setdiff1d(np.arange(len(objects)), [i for i, _ in matches])
+        free_cols = np.setdiff1d(np.arange(len(hyps)), [j for _, j in matches])
+        sub = np.ix_(free_rows, free_cols)
+        for r, c in _most_matches_least_cost(dist[sub], valid[sub]):  # 2. assign the rest
+            i, j = free_rows[r], free_cols[c]
+            o, h = objects[i, 1], hyps[j, 1]
+            switches += int(o in last_match and last_match[o] != h)  # 3. identity switch
+            matches.append((i, j))
+        matched_rows = {i for i, _ in matches}
+        for i, j in matches:
+            last_match[objects[i, 1]] = hyps[j, 1]
+            distances.append(dist[i, j])
+        for i, o in enumerate(objects[:, 1]):
+            status[o].append(i in matched_rows)
+        fn += len(objects) - len(matches)
+        fp += len(hyps) - len(matches)
+
+    num_objects, num_matches = len(gt), len(distances)
+    ratios = np.array([np.mean(s) for s in status.values()])
+    mostly_tracked, mostly_lost = int((ratios >= 0.8).sum()), int((ratios < 0.2).sum())
+    result = {
+        "MOTA": 1.0 - (fn + fp + switches) / num_objects,
+        "MOTP": float(1.0 - np.mean(distances)) if distances else float("nan"),
+        "MOTP_distance": float(np.mean(distances)) if distances else float("nan"),
+        "FP": fp, "FN": fn, "IDSW": switches, "FM": sum(_fragmentations(s) for s in status.values()),
+        "MT": mostly_tracked, "PT": len(ratios) - mostly_tracked - mostly_lost, "ML": mostly_lost,
+        "precision": num_matches / max(len(hyp), 1), "recall": num_matches / num_objects,
+        "num_objects": num_objects, "num_predictions": len(hyp), "num_matches": num_matches,
+        "num_unique_objects": len(status), "num_frames": len(set(gt_frames) | set(hyp_frames)),
+    }
+    result.update(_identity_metrics(gt_frames, hyp_frames, iou_threshold, len(gt), len(hyp)))
+    return result
+
+
+def _fragmentations(matched: list[bool]) -> int:
+    """Matched → missed transitions between an object's first and last match."""
+    hits = np.flatnonzero(matched)
+    if len(hits) == 0:
+        return 0
+    span = np.asarray(matched[hits[0]:hits[-1] + 1])
+    return int(np.sum(span[:-1] & ~span[1:]))
+
+
+def _identity_metrics(gt_frames, hyp_frames, iou_threshold, num_gt, num_hyp) -> dict:
+    """IDF1, IDP, IDR (Ristani et al. 2016): one-to-one identities maximising overlapping frames."""
+    gt_ids = np.unique(np.concatenate([f[:, 1] for f in gt_frames.values()]))
+    hyp_list = [f[:, 1] for f in hyp_frames.values()]
+    hyp_ids = np.unique(np.concatenate(hyp_list)) if hyp_list else np.zeros(0)
+    overlap = np.zeros((len(gt_ids), len(hyp_ids)))
+    for frame, objects in gt_frames.items():
+        hyps = hyp_frames.get(frame)
+        if hyps is None:
+            continue
+        hit = 1.0 - box_iou_xywh(objects[:, 2:6], hyps[:, 2:6]) <= 1.0 - iou_threshold  # as clear_mot
+        rows, cols = np.nonzero(hit)
+        np.add.at(overlap, (np.searchsorted(gt_ids, objects[rows, 1]), np.searchsorted(hyp_ids, hyps[cols, 1])), 1)
+    rows, cols = linear_sum_assignment(-overlap) if overlap.size else ([], [])
+    idtp = float(overlap[rows, cols].sum()) if len(rows) else 0.0
+    return {"IDF1": 2 * idtp / (num_gt + num_hyp), "IDP": idtp / max(num_hyp, 1), "IDR": idtp / num_gt}
