@@ -26,8 +26,8 @@ def test_forward_backward(name):
     utils.seed_everything(0)
     model = models.create(name)
     model.train()
-    x = torch.randn(2, *models.info(name).test_input)
-    outputs = _tensors(model(x))
+    inputs = [torch.randn(2, *shape) for shape in models.info(name).test_shapes]
+    outputs = _tensors(model(*inputs))
     assert outputs, f"{name} returned no tensor"
     for t in outputs:
         assert torch.isfinite(t).all(), f"{name} produced NaN/inf"
@@ -41,7 +41,7 @@ def test_forward_features_match_feature_info(name):
     model = models.create(name).eval()
     if not hasattr(model, "forward_features") or not hasattr(model, "feature_info"):
         pytest.skip(f"{name} is not a dense backbone")
-    c, h, w = models.info(name).test_input
+    (c, h, w), = models.info(name).test_shapes
     with torch.no_grad():
         features = model.forward_features(torch.randn(1, c, h, w))
     assert len(features) == len(model.feature_info)

@@ -1,4 +1,5 @@
 """Multi-vehicle tracking: Hungarian assignment, track management, the SiamRPN tracker."""
 from thesislib.tracking.hungarian import hungarian
+from thesislib.tracking.siamrpn_tracker import SiamRPNTracker
 
-__all__ = ["hungarian"]
+__all__ = ["hungarian", "SiamRPNTracker"]
