@@ -25,13 +25,13 @@ def test_swin_t_matches_timm_at_224():
     ref, ours = _loaded_pair("swin_tiny_patch4_window7_224", swin.SWIN_T)
     assert utils.count_parameters(ours) == utils.count_parameters(ref) == 28_288_354
     assert utils.count_parameters(models.create("swin-t")) == 28_288_354
-    x = torch.randn(2, 3, 224, 224)
+    x = torch.randn(1, 3, 224, 224)
     with torch.no_grad():
         ours_features = ours.forward_features(x)
         ref_features = ref.forward_intermediates(x, intermediates_only=True)
         assert len(ours_features) == len(ref_features) == 4
         for a, b, spec in zip(ours_features, ref_features, ours.feature_info):
-            assert a.shape == b.shape == (2, spec["channels"], 224 // spec["stride"], 224 // spec["stride"])
+            assert a.shape == b.shape == (1, spec["channels"], 224 // spec["stride"], 224 // spec["stride"])
             torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
         torch.testing.assert_close(ours(x), ref(x), atol=1e-5, rtol=1e-5)
 

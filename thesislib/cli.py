@@ -146,8 +146,18 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+from thesislib.tasks import depth_cli  # noqa: E402  (imports add_config_arguments from here)
+from thesislib.tasks import segmentation_cli  # noqa: E402
+from thesislib.tasks import detection_cli  # noqa: E402
+
 COMMANDS: list[Command] = [
     Command("info", "versions, machine and registered models", _info, _info_arguments),
+    Command("depth", "chapter 3 depth: train | eval | ablation", lambda a: depth_cli.main(a),
+            lambda p: depth_cli.add_arguments(p)),
+    Command("segment", "chapter 1 segmentation: train | eval | ablation", lambda a: segmentation_cli.main(a),
+            lambda p: segmentation_cli.add_arguments(p)),
+    Command("detect", "chapter 2 vehicle detection: train | eval | ablation", lambda a: detection_cli.main(a),
+            lambda p: detection_cli.add_arguments(p)),
 ]
 
 

@@ -5,7 +5,12 @@ Every model family lives in one file of this package and registers its variants 
 Importing a family module registers its names, so each is imported here.
 """
 from thesislib.models.registry import ModelInfo, available, create, info, register
+from thesislib.models import capsules  # noqa: F401
+from thesislib.models import depth  # noqa: F401
+from thesislib.models import segnet  # noqa: F401
 from thesislib.models import siamrpn  # noqa: F401
 from thesislib.models import swin  # noqa: F401
+from thesislib.models import unet  # noqa: F401
+from thesislib.models import yolov5  # noqa: F401
 
 __all__ = ["ModelInfo", "available", "create", "info", "register"]

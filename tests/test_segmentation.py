@@ -1,0 +1,279 @@
+"""Chapter 1: capsule layers (Eq. 2.7–2.9, 3.3–3.6), the five segmentation models, their
+losses (Eq. 2.10), IoU metrics (Eq. 3.36) cross-checked against torchmetrics and an
+independent count, the data glue and the ``segment`` command."""
+import json
+
+import numpy as np
+import pytest
+import torch
+from torchmetrics.classification import MulticlassJaccardIndex
+
+from thesislib import cli, losses, metrics, models, utils
+from thesislib.data.segmentation import Augment, SegmentationDataset, camvid_segmentation, synthroad_segmentation
+from thesislib.engine import TrainConfig
+from thesislib.models.capsule_layers import ConvCapsule, dynamic_routing, psquash, squash, vs_routing
+from thesislib.tasks import segmentation as task
+
+NAMES = ("segcaps-pa", "capvec-vs", "capvec-dr", "unet", "segnet")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Small tensors: one thread is faster, and far faster on a shared CPU."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+# --- capsule layers -------------------------------------------------------------------
+
+def test_squash_hand_value_and_psquash():
+    v = squash(torch.tensor([[3.0, 4.0]]), dim=1)
+    assert torch.allclose(v, torch.tensor([[25 / 26 * 0.6, 25 / 26 * 0.8]]), atol=1e-6)
+    p = psquash(torch.tensor([[0.5, -2.0, 1.0]]), dim=1)
+    assert torch.allclose(p, torch.tensor([[0.25, -1.0, 0.5]]), atol=1e-6)
+
+
+def _naive_dynamic_routing(u, iterations):
+    """Sabour et al.'s Procedure 1 for one location, written with loops: u [Ci, Co, D]."""
+    ci, co, _ = u.shape
+    b = np.zeros((ci, co))
+    for r in range(iterations):
+        c = np.exp(b) / np.exp(b).sum(1, keepdims=True)
+        s = np.stack([sum(c[i, j] * u[i, j] for i in range(ci)) for j in range(co)])
+        v = s * (np.linalg.norm(s, axis=1, keepdims=True) ** 2 / (1 + np.linalg.norm(s, axis=1, keepdims=True) ** 2)
+                 / np.linalg.norm(s, axis=1, keepdims=True))
+        if r < iterations - 1:
+            b = b + np.einsum("ijd,jd->ij", u, v)
+    return v, c
+
+
+def test_dynamic_routing_matches_a_loop_implementation():
+    u = torch.randn(1, 3, 4, 5, 1, 1, dtype=torch.float64)
+    parents, couplings = dynamic_routing(u, 3, "vector")
+    v, c = _naive_dynamic_routing(u[0, ..., 0, 0].numpy(), 3)
+    np.testing.assert_allclose(parents[0, ..., 0, 0].numpy(), v, atol=1e-6)
+    np.testing.assert_allclose(couplings[0, :, :, 0, 0, 0].numpy(), c, atol=1e-6)
+    assert torch.allclose(couplings.sum(2), torch.ones(()).double())
+
+
+def test_vs_routing_one_step_by_hand():
+    """Two children, one pose-appearance parent with d = 1 (payload [pose, appearance])."""
+    u = torch.tensor([[2.0, 1.0], [1.0, 3.0]]).reshape(1, 2, 1, 2, 1, 1)
+    parents, weights = vs_routing(u, 2, "pose-appearance")
+    s0 = 0.5 * (u[0, 0, 0, :, 0, 0] + u[0, 1, 0, :, 0, 0])  # [1.5, 2]: first pass, alpha = 0.5
+    p0 = torch.stack([s0[0] / s0[0].abs(), s0[1] ** 2 / (1 + s0[1] ** 2)])  # Psquash, squash (|A| = A)
+    c = torch.tensor([2.0 * p0[0] * 1.0 * p0[1], 1.0 * p0[0] * 3.0 * p0[1]])  # Eq. 3.6
+    alpha = torch.sigmoid(c)
+    assert torch.allclose(weights[0, :, 0, 0, 0, 0], alpha, atol=1e-6)
+    s1 = alpha[0] * u[0, 0, 0, :, 0, 0] + alpha[1] * u[0, 1, 0, :, 0, 0]
+    expected = torch.stack([s1[0] / s1[0].abs(), s1[1] ** 2 / (1 + s1[1] ** 2)])
+    assert torch.allclose(parents[0, 0, :, 0, 0], expected, atol=1e-6)
+
+
+def test_vs_routing_raises_weight_of_agreeing_children():
+    torch.manual_seed(0)
+    agree = torch.randn(1, 1, 1, 8, 1, 1)
+    u = torch.cat([agree, agree * 1.1, -agree], 1)  # two children agree, one points the other way
+    _, weights = vs_routing(u, 3, "vector")
+    w = weights[0, :, 0, 0, 0, 0]
+    assert w[0] > 0.5 and w[1] > 0.5 and w[2] < 0.5
+
+
+def test_conv_capsule_shapes_and_payload_check():
+    layer = ConvCapsule(2, 8, 3, 8, kernel_size=3, stride=2)
+    assert layer(torch.randn(1, 2, 8, 16, 16)).shape == (1, 3, 8, 8, 8)
+    up = ConvCapsule(2, 8, 3, 8, kernel_size=4, stride=2, transposed=True)
+    assert up(torch.randn(1, 2, 8, 16, 16)).shape == (1, 3, 8, 32, 32)
+    with pytest.raises(AssertionError, match="2 d"):
+        ConvCapsule(1, 6, 1, 6)  # 6 is not 2 d²
+
+
+def test_pose_is_psquashed_and_appearance_squashed():
+    y = models.create("segcaps-pa").forward_capsules(torch.randn(1, 3, 16, 16))  # [1, 6, 8, 16, 16]
+    pose, appearance = y.chunk(2, 2)
+    assert torch.allclose(pose.abs().amax(2), torch.ones(()), atol=1e-4)
+    assert (appearance.norm(dim=2) < 1).all()
+
+
+# --- models ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", NAMES)
+def test_output_shape_at_128(name):
+    model = models.create(name, num_classes=6, in_channels=3).eval()
+    with torch.no_grad():
+        assert model(torch.randn(1, 3, 128, 128)).shape == (1, 6, 128, 128)
+
+
+def test_parameter_budget_fair_setting():
+    """§4.2.1: U-Net and SegNet with the capsule network's number of parameters (±15 %)."""
+    caps = utils.count_parameters(models.create("segcaps-pa"))
+    assert caps == 36208
+    for name in ("unet", "segnet"):
+        n = utils.count_parameters(models.create(name))
+        assert abs(n / caps - 1) <= 0.15, (name, n, caps)
+    assert utils.count_parameters(models.create("unet", classic=True)) == 31_037_958
+    assert utils.count_parameters(models.create("segnet", classic=True)) == 29_472_454
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_bad_inputs_raise(name):
+    model = models.create(name)
+    with pytest.raises(ValueError, match="expected"):
+        model(torch.randn(1, 1, 32, 32))
+    with pytest.raises(ValueError, match="stride"):
+        model(torch.randn(1, 3, 36, 32))
+    x = torch.randn(1, 3, 32, 32)
+    x[0, 0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        model(x)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_loss_falls_on_one_batch(name):
+    data = synthroad_segmentation(2, (16, 16))  # tiny, so that 50 capsule steps take seconds
+    batch = (torch.stack([data[i][0] for i in range(2)]), torch.stack([data[i][1] for i in range(2)]))
+    utils.seed_everything(0)
+    model = models.create(name)
+    optimiser = torch.optim.Adam(model.parameters(), lr=1e-2)
+    values = []
+    for _ in range(50):
+        loss, _ = task.loss_fn(model, batch)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        values.append(loss.item())
+    assert values[-1] < 0.7 * values[0], (name, values[0], values[-1])
+
+
+# --- losses ---------------------------------------------------------------------------
+
+def test_margin_loss_hand_value():
+    lengths = torch.tensor([0.8, 0.3]).reshape(1, 2, 1, 1)
+    target = torch.tensor([[[0]]])
+    # class 0 present: (0.9 - 0.8)² ; class 1 absent: 0.5 (0.3 - 0.1)²
+    assert torch.isclose(losses.margin_loss(lengths, target), torch.tensor(0.01 + 0.5 * 0.04))
+    ignored = torch.tensor([[[255]]])
+    assert float(losses.margin_loss(lengths, ignored)) == 0.0
+
+
+def test_losses_reject_labels_outside_the_classes():
+    with pytest.raises(ValueError, match="outside"):
+        losses.pixel_cross_entropy(torch.randn(1, 6, 2, 2), torch.full((1, 2, 2), 7))
+    with pytest.raises(ValueError, match="outside"):
+        losses.margin_loss(torch.rand(1, 6, 2, 2), torch.full((1, 2, 2), 6))
+
+
+def test_cross_entropy_ignores_pixels():
+    logits, target = torch.randn(1, 6, 2, 2), torch.tensor([[[1, 255], [255, 2]]])
+    expected = torch.nn.functional.cross_entropy(logits[0].flatten(1).T[[0, 3]], torch.tensor([1, 2]))
+    assert torch.isclose(losses.pixel_cross_entropy(logits, target), expected)
+
+
+def test_reconstruction_loss_masks():
+    image, recon = torch.zeros(1, 3, 2, 2), torch.ones(1, 3, 2, 2)
+    recon[..., 0, 0] = 0
+    mask = torch.tensor([[[True, False], [False, False]]])
+    assert float(losses.reconstruction_loss(recon, image, mask)) == 0.0
+    assert float(losses.reconstruction_loss(recon, image)) == 0.75
+
+
+# --- metrics --------------------------------------------------------------------------
+
+def _independent_iou(pred, target, k, ignore):
+    ious = []
+    for c in range(k):
+        keep = target != ignore
+        tp = np.sum((pred == c) & (target == c) & keep)
+        fp = np.sum((pred == c) & (target != c) & keep)
+        fn = np.sum((pred != c) & (target == c) & keep)
+        ious.append(tp / (tp + fp + fn) if tp + fp + fn else np.nan)
+    return np.array(ious)
+
+
+def test_mean_iou_against_independent_and_torchmetrics():
+    rng = np.random.default_rng(0)
+    target = rng.integers(0, 5, (4, 32, 32))  # class 5 never in the ground truth
+    pred = np.where(rng.random(target.shape) < 0.6, target, rng.integers(0, 5, target.shape))
+    target[rng.random(target.shape) < 0.2] = 255
+    expected = _independent_iou(pred, target, 6, 255)
+    np.testing.assert_allclose(metrics.iou_per_class(pred, target, 6), expected)
+    assert np.isnan(expected[5])
+    assert metrics.mean_iou(pred, target, 6) == pytest.approx(np.nanmean(expected))
+    jaccard = MulticlassJaccardIndex(num_classes=6, ignore_index=255, average="none")
+    reference = jaccard(torch.from_numpy(pred), torch.from_numpy(target)).numpy()
+    np.testing.assert_allclose(metrics.iou_per_class(pred, target, 6)[:5], reference[:5], rtol=1e-6)
+    torch_pred, torch_target = torch.from_numpy(pred), torch.from_numpy(target)
+    assert metrics.mean_iou(torch_pred, torch_target, 6) == pytest.approx(np.nanmean(expected))
+
+
+def test_mean_iou_perfect_and_streaming():
+    rng = np.random.default_rng(1)
+    target = rng.integers(0, 6, (3, 16, 16))
+    assert metrics.mean_iou(target, target, 6) == 1.0
+    pred = rng.integers(0, 6, target.shape)
+    stream = metrics.StreamingConfusion(6)
+    for p, t in zip(pred, target):
+        stream.update(p, t)
+    assert stream.mean_iou() == pytest.approx(metrics.mean_iou(pred, target, 6))
+    np.testing.assert_array_equal(stream.matrix, metrics.confusion_matrix(pred, target, 6))
+
+
+def test_metrics_reject_bad_labels():
+    with pytest.raises(ValueError, match="outside"):
+        metrics.confusion_matrix(np.zeros((2, 2), int), np.full((2, 2), 9), 6)
+    with pytest.raises(ValueError, match="shape"):
+        metrics.mean_iou(np.zeros((2, 2), int), np.zeros((2, 3), int), 6)
+    with pytest.raises(ValueError, match="integer"):
+        metrics.mean_iou(np.zeros((2, 2)), np.zeros((2, 2), int), 6)
+
+
+# --- data, task, command --------------------------------------------------------------
+
+def test_synthroad_dataset_scaling_and_augment_determinism():
+    data = synthroad_segmentation(2, (32, 32), augment=Augment())
+    torch.manual_seed(3)
+    x1, y1 = data[0]
+    torch.manual_seed(3)
+    x2, y2 = data[0]
+    assert torch.equal(x1, x2) and torch.equal(y1, y2)
+    assert x1.shape == (3, 32, 32) and x1.min() >= -1 and x1.max() <= 1 and y1.dtype == torch.int64
+    assert set(torch.unique(y1).tolist()) <= set(range(6)) | {255}
+    plain = data.with_augment(None)[0][0]
+    assert torch.allclose(plain, torch.from_numpy(data.images[0].transpose(2, 0, 1) / 127.5 - 1).float(), atol=1e-6)
+
+
+def test_dataset_rejects_bad_labels_and_camvid_maps_six_classes():
+    with pytest.raises(ValueError, match="only classes"):
+        SegmentationDataset(np.zeros((1, 8, 8, 3), np.uint8), np.full((1, 8, 8), 7, np.uint8))
+    camvid = camvid_segmentation(split="val", size=(48, 64))
+    assert len(camvid) == 8 and camvid.images.shape == (8, 48, 64, 3)
+    assert set(np.unique(camvid.labels)) <= set(range(6)) | {255}
+
+
+def test_segment_command_train_eval_ablation(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert cli.main(["segment", "train", "max_steps=2", "checkpoint_every=2", "progress=false", "--model", "unet",
+                     "--size", "32", "32", "--frames", "4", "--out", str(out)]) == 0
+    checkpoint = sorted(out.glob("ckpt-*.pt"))[-1]
+    assert cli.main(["segment", "eval", "--checkpoint", str(checkpoint), "--size", "32", "32",
+                     "--frames", "4"]) == 0
+    assert "mIoU" in capsys.readouterr().out
+    results = tmp_path / "ablation.json"
+    assert cli.main(["segment", "ablation", "--models", "segnet", "--seeds", "0", "1", "--sizes", "32",
+                     "--steps", "2", "--train-frames", "8", "--test-frames", "4", "--out", str(results)]) == 0
+    report = json.loads(results.read_text())
+    assert cli.main(["segment", "ablation", "--models", "segnet", "--seeds", "0", "1", "--sizes", "32",
+                     "--steps", "2", "--train-frames", "8", "--test-frames", "4", "--out", str(results)]) == 0
+    assert json.loads(results.read_text())["results"] == report["results"]  # resumed: nothing rerun
+    assert len(report["results"]) == 2 and report["git_hash"] and report["settings"]["steps"] == 2
+    summary = task.summarise(report)[("segnet", 32)]
+    assert summary["seeds"] == 2 and 0 <= summary["miou_mean"] <= 1
+
+
+def test_train_records_test_loss_curve():
+    data = synthroad_segmentation(4, (32, 32))
+    _, history = task.train("segnet", data, data, TrainConfig(max_steps=4, batch_size=2, eval_every=2,
+                                                              log_every=2, progress=False))
+    assert [round(h["step"]) for h in history if "eval_loss" in h] == [2, 4]

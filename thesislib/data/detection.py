@@ -1,0 +1,152 @@
+"""Detection datasets for the vehicle detector (thesis §4.2.3): images and boxes as tensors.
+
+Two on-disk layouts, read through the same class:
+
+* KITTI object (``training/{image_2,label_2,calib}/``), what ``SynthRoad.export_kitti``
+  writes and what the KITTI download holds; read with ``kitti.KittiObjectDataset``;
+* YOLO (``images/*.png|jpg`` beside ``labels/*.txt`` rows ``class cx cy w h``, normalised).
+
+Each sample is letterboxed to a fixed ``(H, W)`` (resized to fit, keeping the aspect ratio,
+and padded at the bottom and right with grey 114, as YOLOv5) so that both sides are
+multiples of 32. Boxes are clipped to the image; boxes left with no area are dropped, and
+boxes with x2 < x1 raise ``ValueError`` (a broken label file must not train silently).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from thesislib.data.image_io import read_image
+from thesislib.data.kitti import KittiObjectDataset
+
+__all__ = ["DetectionDataset", "VEHICLE_CLASS_MAP", "collate_detection", "letterbox", "open_detection_folder"]
+
+#: KITTI types counted as the thesis' single class "vehicle"; other types are not targets.
+VEHICLE_CLASS_MAP = {"Car": 0, "Van": 0, "Truck": 0}
+
+
+def letterbox(image: np.ndarray, boxes: np.ndarray, size: tuple[int, int]
+              ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Resize ``image`` ``[H0, W0, 3]`` to fit ``size`` ``(H, W)`` keeping its aspect ratio,
+    pad bottom/right with 114; returns the image, the scaled boxes ``[N, 4]`` and the scale."""
+    h0, w0 = image.shape[:2]
+    scale = min(size[0] / h0, size[1] / w0)
+    h, w = round(h0 * scale), round(w0 * scale)
+    if (h, w) != (h0, w0):
+        image = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+    out = np.full((size[0], size[1], 3), 114, dtype=np.uint8)
+    out[:h, :w] = image
+    return out, np.asarray(boxes, dtype=np.float32).reshape(-1, 4) * scale, scale
+
+
+def _clean_boxes(boxes: np.ndarray, labels: np.ndarray, height: int, width: int, source: str
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    if ((boxes[:, 2] < boxes[:, 0]) | (boxes[:, 3] < boxes[:, 1])).any():
+        raise ValueError(f"{source}: a box has x2 < x1 or y2 < y1")
+    boxes = boxes.copy()
+    boxes[:, [0, 2]] = boxes[:, [0, 2]].clip(0, width)
+    boxes[:, [1, 3]] = boxes[:, [1, 3]].clip(0, height)
+    keep = (boxes[:, 2] - boxes[:, 0] >= 1) & (boxes[:, 3] - boxes[:, 1] >= 1)
+    return boxes[keep], labels[keep]
+
+
+class _YoloFolder:
+    """``images/`` + ``labels/`` (YOLO txt); items ``(name, image, boxes xyxy px, labels)``."""
+
+    def __init__(self, root: Path) -> None:
+        self.images = sorted(p for p in (root / "images").iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
+        self.labels = root / "labels"
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def __getitem__(self, i: int):
+        path = self.images[i]
+        image = read_image(path)
+        h, w = image.shape[:2]
+        label_file = self.labels / f"{path.stem}.txt"
+        rows = np.loadtxt(label_file, ndmin=2) if label_file.exists() and label_file.stat().st_size else np.zeros((0, 5))
+        if rows.shape[1] != 5:
+            raise ValueError(f"{label_file}: expected rows 'class cx cy w h', got {rows.shape[1]} columns")
+        cx, cy, bw, bh = rows[:, 1] * w, rows[:, 2] * h, rows[:, 3] * w, rows[:, 4] * h
+        boxes = np.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2], 1)
+        return path.stem, image, boxes, rows[:, 0].astype(np.int64)
+
+
+def open_detection_folder(root: str | os.PathLike, split: str = "training"):
+    """The KITTI-object or YOLO-format dataset at ``root`` (chosen by its folders)."""
+    root = Path(root)
+    if (root / "images").is_dir() and (root / "labels").is_dir():
+        return _YoloFolder(root)
+    return KittiObjectDataset(root, split=split)
+
+
+class DetectionDataset(Dataset):
+    """Letterboxed images and their vehicle boxes.
+
+    Args:
+        source: a ``KittiObjectDataset``, a YOLO folder (``open_detection_folder``) or a path.
+        size: ``(H, W)``, multiples of 32.
+        class_map: KITTI type -> class index; types not in it are dropped (KITTI sources).
+        flip: mirror horizontally with probability 0.5 (training augmentation; draws from
+            torch's global RNG, which the Trainer seeds).
+        min_height, max_occlusion, max_truncation: KITTI-style difficulty (KITTI sources): keep
+            objects at least ``min_height`` pixels tall (after letterboxing), with ``occluded``
+            and ``truncated`` at most these. KITTI's "moderate" is 25 px of 375 (6.7 % of the
+            image height), occlusion <= 1, truncation <= 0.3; the defaults keep everything.
+
+    Each item is a dict: ``image`` ``[3, H, W]`` float in [0, 1], ``boxes`` ``[N, 4]``
+    xyxy pixels of the letterboxed image, ``labels`` ``[N]``, ``name``.
+    """
+
+    def __init__(self, source, size: tuple[int, int] = (128, 416),
+                 class_map: dict[str, int] = VEHICLE_CLASS_MAP, flip: bool = False, min_height: float = 0.0,
+                 max_occlusion: int = 3, max_truncation: float = 1.0) -> None:
+        if size[0] % 32 or size[1] % 32:
+            raise ValueError(f"size {size} must be multiples of 32 (the detector's stride)")
+        self.source = open_detection_folder(source) if isinstance(source, (str, os.PathLike)) else source
+        self.size, self.class_map, self.flip = tuple(size), dict(class_map), flip
+        self.min_height, self.max_occlusion, self.max_truncation = min_height, max_occlusion, max_truncation
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def raw(self, i: int) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
+        """``(name, image, boxes, labels)`` before letterboxing (difficulty filter applied)."""
+        item = self.source[i]
+        if isinstance(item, tuple):
+            return item
+        scale = min(self.size[0] / item.image.shape[0], self.size[1] / item.image.shape[1])
+        objects = [o for o in item.objects or [] if o.type in self.class_map
+                   and (o.bbox[3] - o.bbox[1]) * scale >= self.min_height
+                   and o.occluded <= self.max_occlusion and o.truncated <= self.max_truncation]
+        boxes = np.array([o.bbox for o in objects], dtype=np.float32).reshape(-1, 4)
+        labels = np.array([self.class_map[o.type] for o in objects], dtype=np.int64)
+        return item.frame_id, item.image, boxes, labels
+
+    def __getitem__(self, i: int) -> dict:
+        name, image, boxes, labels = self.raw(i)
+        boxes, labels = _clean_boxes(np.asarray(boxes, np.float32), labels, *image.shape[:2], source=f"{name}")
+        image, boxes, _ = letterbox(image, boxes, self.size)
+        if self.flip and torch.rand(()) < 0.5:
+            image = image[:, ::-1]
+            boxes = np.stack([self.size[1] - boxes[:, 2], boxes[:, 1], self.size[1] - boxes[:, 0], boxes[:, 3]], 1)
+        return dict(image=torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float() / 255,  # [3, H, W]
+                    boxes=torch.from_numpy(boxes.astype(np.float32)).reshape(-1, 4),
+                    labels=torch.from_numpy(labels), name=name)
+
+
+def collate_detection(samples: list[dict]) -> dict:
+    """A batch: ``image`` ``[B, 3, H, W]``, ``targets`` ``[M, 6]`` rows ``image_index, class,
+    x1, y1, x2, y2`` (what ``losses.YOLOLoss`` reads), and the per-image ``boxes``/``labels``."""
+    targets = [torch.cat([torch.full((len(s["labels"]), 1), float(i)), s["labels"][:, None].float(), s["boxes"]], 1)
+               for i, s in enumerate(samples)]
+    return dict(image=torch.stack([s["image"] for s in samples]),
+                targets=torch.cat(targets) if targets else torch.zeros(0, 6),  # [M, 6]
+                boxes=[s["boxes"] for s in samples], labels=[s["labels"] for s in samples],
+                name=[s["name"] for s in samples])

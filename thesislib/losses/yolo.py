@@ -1,0 +1,185 @@
+"""The YOLOv5 (v5.0) training loss: target assignment, box, objectness and class terms (§3.1.3).
+
+Targets are assigned by the *shape rule*: a ground-truth box goes to every anchor of a level
+whose width and height ratios to it are all below ``anchor_t = 4`` (no max-IoU matching, and
+one box may use all three levels). Besides the cell holding its centre, the two neighbouring
+cells nearest to the centre also predict it (the centre may move ±0.5 cell further with
+Eq. 3.8's ``2 sigma - 0.5``), which gives about three times as many positives as YOLOv3.
+
+Per level ``l`` the loss is (Eq. 3.12–3.15)::
+
+    box_l = mean over positives of 1 - CIoU(b, b_gt)       (GIoU/DIoU/IoU as options)
+    obj_l = BCE(t_obj, objectness) over all cells, t_obj = IoU(b, b_gt) at positives, else 0
+    cls_l = BCE(one-hot class, class logits) over positives  (only when num_classes > 1)
+    loss  = B * (g_box sum_l box_l + g_obj sum_l w_l obj_l + g_cls sum_l cls_l)
+
+with level weights ``w = (4.0, 1.0, 0.4)`` for P3, P4, P5 and the v5.0 gains
+``g_box = 0.05 * 3/L``, ``g_obj = 1.0 * (S/640)^2 * 3/L``, ``g_cls = 0.5 * C/80 * 3/L``
+(L levels, S the image size, C classes), as the reference's ``train.py`` scales them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from thesislib.ops.boxes import box_iou, check_boxes, cxcywh_to_xyxy, xyxy_to_cxcywh
+
+__all__ = ["LevelTargets", "YOLOLoss", "YOLOLossConfig", "build_targets"]
+
+#: Cell offsets (dx, dy) of the centre cell and its left, top, right, bottom neighbours.
+_OFFSETS = torch.tensor([[0, 0], [1, 0], [0, 1], [-1, 0], [0, -1]], dtype=torch.float32)
+
+
+@dataclass(frozen=True)
+class YOLOLossConfig:
+    """Hyper-parameters of the loss; defaults are YOLOv5 v5.0's ``hyp.scratch.yaml``.
+
+    Attributes:
+        box, obj, cls: gains before the level/class/size scaling in the module docstring.
+        anchor_t: the shape rule's ratio threshold.
+        balance: objectness weight per level, P3 first.
+        iou_kind: ``"ciou"`` (v5.0), ``"giou"`` (Eq. 3.13, the thesis' text), ``"diou"``, ``"iou"``.
+        iou_ratio: objectness target = ``(1 - r) + r * IoU`` at positives (v5.0: r = 1).
+        image_size: S of the objectness gain; ``None`` takes the input's longer side.
+        neighbours: also assign the two nearest neighbour cells (False: centre cell only).
+        label_smoothing: class targets become ``1 - eps/2`` and ``eps/2``.
+    """
+
+    box: float = 0.05
+    obj: float = 1.0
+    cls: float = 0.5
+    anchor_t: float = 4.0
+    balance: tuple[float, ...] = (4.0, 1.0, 0.4)
+    iou_kind: str = "ciou"
+    iou_ratio: float = 1.0
+    image_size: int | None = None
+    neighbours: bool = True
+    label_smoothing: float = 0.0
+
+
+@dataclass
+class LevelTargets:
+    """Positives of one level; ``P`` rows, one per (target, anchor, cell) assignment.
+
+    Attributes:
+        image, anchor, gy, gx: ``[P]`` indices into the level's ``[B, A, H, W]`` grid.
+        box: ``[P, 4]`` target centre relative to the cell's corner and ``w, h``, in cells.
+        anchor_wh: ``[P, 2]`` the assigned anchors in cells.
+        label: ``[P]`` class indices.
+        target: ``[P]`` row of the target in the input ``targets``.
+    """
+
+    image: torch.Tensor
+    anchor: torch.Tensor
+    gy: torch.Tensor
+    gx: torch.Tensor
+    box: torch.Tensor
+    anchor_wh: torch.Tensor
+    label: torch.Tensor
+    target: torch.Tensor
+
+
+def build_targets(grid_sizes: list[tuple[int, int]], targets: torch.Tensor, anchors: torch.Tensor,
+                  strides: tuple[int, ...], anchor_t: float = 4.0, neighbours: bool = True
+                  ) -> list[LevelTargets]:
+    """Assign ground-truth boxes to anchors and cells by the shape rule (§3.1.3).
+
+    Args:
+        grid_sizes: ``(H_l, W_l)`` per level.
+        targets: ``[M, 6]`` rows ``image_index, class, x1, y1, x2, y2`` (pixels).
+        anchors: ``[L, A, 2]`` pixels.
+        strides: per level.
+        anchor_t: a box matches an anchor if ``max(w/p_w, p_w/w, h/p_h, p_h/h) < anchor_t``.
+        neighbours: add the two neighbour cells nearest to the centre.
+    """
+    device = targets.device
+    cxcywh = xyxy_to_cxcywh(targets[:, 2:6])  # [M, 4] pixels
+    levels = []
+    for (H, W), anchor, stride in zip(grid_sizes, anchors.to(device), strides):
+        anchor = anchor / stride  # [A, 2] cells
+        gxy, gwh = cxcywh[:, :2] / stride, cxcywh[:, 2:] / stride  # [M, 2] cells
+        ratio = gwh[None] / anchor[:, None]  # [A, M, 2]
+        a, t = (torch.maximum(ratio, 1 / ratio).amax(dim=2) < anchor_t).nonzero(as_tuple=True)
+        centre = gxy[t]  # [P0, 2]
+        use = torch.ones(5, len(t), dtype=torch.bool, device=device)  # [5, P0]
+        if neighbours:
+            # The left/top neighbour when the centre sits in the left/top half of its cell
+            # (and is not in the first cell), the right/bottom one for the other half.
+            far = torch.tensor([W, H], device=device) - centre
+            use[1:3] = ((centre % 1 < 0.5) & (centre > 1)).T
+            use[3:5] = ((far % 1 < 0.5) & (far > 1)).T
+        else:
+            use[1:] = False
+        o, p = use.nonzero(as_tuple=True)
+        xy = centre[p]
+        cell = (xy - _OFFSETS.to(device)[o] * 0.5).floor()
+        gx, gy = cell[:, 0].clamp(0, W - 1), cell[:, 1].clamp(0, H - 1)
+        rows = t[p]
+        levels.append(LevelTargets(
+            image=targets[rows, 0].long(), anchor=a[p], gy=gy.long(), gx=gx.long(),
+            box=torch.cat([xy - torch.stack([gx, gy], 1), gwh[rows]], dim=1),  # [P, 4] cells
+            anchor_wh=anchor[a[p]], label=targets[rows, 1].long(), target=rows))
+    return levels
+
+
+class YOLOLoss:
+    """``loss(outputs, targets) -> (loss, {"box", "obj", "cls"})`` for YOLOv5's raw outputs.
+
+    Args:
+        anchors: ``[L, A, 2]`` pixels (``model.detect.anchors``).
+        strides: per level (``model.detect.strides``).
+        num_classes: C.
+        cfg: the hyper-parameters.
+    """
+
+    def __init__(self, anchors: torch.Tensor, strides: tuple[int, ...], num_classes: int,
+                 cfg: YOLOLossConfig = YOLOLossConfig()) -> None:
+        assert len(cfg.balance) == len(strides) == len(anchors), "one balance weight and anchor set per level"
+        self.anchors, self.strides, self.num_classes, self.cfg = anchors, tuple(strides), num_classes, cfg
+
+    @classmethod
+    def for_model(cls, model, cfg: YOLOLossConfig = YOLOLossConfig()) -> "YOLOLoss":
+        """The loss matching a ``YOLOv5`` model's head."""
+        return cls(model.detect.anchors, model.detect.strides, model.detect.num_classes, cfg)
+
+    def __call__(self, outputs: list[torch.Tensor], targets: torch.Tensor
+                 ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Args:
+            outputs: per level ``[B, A, H, W, 5 + C]`` logits.
+            targets: ``[M, 6]`` rows ``image_index, class, x1, y1, x2, y2`` in input pixels.
+        """
+        cfg, L = self.cfg, len(outputs)
+        if targets.ndim != 2 or targets.shape[1] != 6:
+            raise ValueError(f"targets must be [M, 6] (image, class, x1, y1, x2, y2), got {tuple(targets.shape)}")
+        check_boxes(targets[:, 2:6], "target boxes")
+        if len(targets) and (targets[:, 1].min() < 0 or targets[:, 1].max() >= self.num_classes):
+            raise ValueError(f"target classes must be in [0, {self.num_classes})")
+        B = outputs[0].shape[0]
+        size = cfg.image_size or max(outputs[0].shape[2], outputs[0].shape[3]) * self.strides[0]
+        assigned = build_targets([o.shape[2:4] for o in outputs], targets, self.anchors, self.strides,
+                                 cfg.anchor_t, cfg.neighbours)
+        zero = outputs[0].new_zeros(())
+        lbox, lobj, lcls = zero, zero, zero
+        for out, level, weight in zip(outputs, assigned, cfg.balance):
+            tobj = torch.zeros_like(out[..., 4])  # [B, A, H, W]
+            if len(level.image):
+                p = out[level.image, level.anchor, level.gy, level.gx]  # [P, 5 + C]
+                xy = p[:, :2].sigmoid() * 2 - 0.5  # Eq. 3.8–3.9, relative to the cell
+                wh = (p[:, 2:4].sigmoid() * 2) ** 2 * level.anchor_wh  # Eq. 3.10–3.11
+                iou = box_iou(cxcywh_to_xyxy(torch.cat([xy, wh], 1)), cxcywh_to_xyxy(level.box), cfg.iou_kind)
+                lbox = lbox + (1 - iou).mean()
+                tobj[level.image, level.anchor, level.gy, level.gx] = (
+                    1 - cfg.iou_ratio + cfg.iou_ratio * iou.detach().clamp(0).to(tobj.dtype))
+                if self.num_classes > 1:
+                    smooth = cfg.label_smoothing / 2
+                    tcls = torch.full_like(p[:, 5:], smooth)
+                    tcls[torch.arange(len(p)), level.label] = 1 - smooth
+                    lcls = lcls + F.binary_cross_entropy_with_logits(p[:, 5:], tcls)
+            lobj = lobj + weight * F.binary_cross_entropy_with_logits(out[..., 4], tobj)
+        lbox = lbox * cfg.box * 3 / L
+        lobj = lobj * cfg.obj * (size / 640) ** 2 * 3 / L
+        lcls = lcls * cfg.cls * self.num_classes / 80 * 3 / L
+        logs = {"box": float(lbox.detach()), "obj": float(lobj.detach()), "cls": float(lcls.detach())}
+        return (lbox + lobj + lcls) * B, logs

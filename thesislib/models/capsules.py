@@ -1,0 +1,180 @@
+"""The thesis' segmentation capsule network and its two CapVec ablations (§3.1.1, §4.2.1,
+Fig. 3.2, Eq. 3.1–3.7, Tables 4.2–4.3).
+
+A SegCaps-style encoder–decoder (LaLonde & Bagci, "Capsules for Object Segmentation",
+2018; github.com/lalonderodney/SegCaps, Apache-2.0): a convolution whose channels become
+one primary capsule type per pixel, three stride-2 convolutional capsule levels with
+local routing, and deconvolutional capsules back to full resolution with skip
+connections, ending in one capsule type per class. The label of a pixel is the class whose
+capsule is longest (Eq. 3.7). Layers are in :mod:`thesislib.models.capsule_layers`.
+
+Registered names:
+
+* ``segcaps-pa``: pose + appearance matrices, VS routing (the thesis' model);
+* ``capvec-vs``: one vector per capsule, VS routing (Table 4.3);
+* ``capvec-dr``: one vector per capsule, dynamic routing (Table 4.3).
+
+Choices where the thesis is silent (each one a config field):
+
+* Matrix size ``d`` (``matrix_sizes``, one per resolution level) and capsule types per
+  level (``types``): 2 × 2 matrices and 2 types everywhere, which puts the parameter count
+  (36,208 with six classes) within 5 % of U-Net and SegNet in the thesis' fair setting
+  (16 channels, 4 levels), as §4.2.1 requires. CapVec replaces both matrices by one vector of the same
+  length ``2 d²``, so the ablation changes the representation, not the size.
+* Coordinates are added to the pose votes of every layer (``coord_add``).
+* The class score of Eq. 3.7, ``argmax(|P|_F, |A|_F)``: Psquash fixes the largest pose
+  entry at ±1, so a pose norm says little about presence; the default score is the
+  appearance length ``|A|_F`` in [0, 1) (``class_score="appearance"``);
+  ``"pose-appearance"`` multiplies in ``|P|_F / d``.
+* Routing iterations: 3 (Sabour et al.'s choice; ``routing_iterations``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn as nn
+
+from thesislib.models.capsule_layers import CAPSULE_KINDS, ROUTINGS, ConvCapsule
+from thesislib.models.registry import register
+
+__all__ = ["CapsuleSegConfig", "CapsuleSegNet", "capvec_dr", "capvec_vs", "segcaps_pa"]
+
+
+@dataclass(frozen=True)
+class CapsuleSegConfig:
+    """Settings of :class:`CapsuleSegNet`; defaults are the thesis' proposed model (§3.1.1).
+
+    Attributes:
+        num_classes: Output capsule types, one per class (six in the thesis).
+        in_channels: Image channels.
+        kind: ``"pose-appearance"`` or ``"vector"`` (CapVec).
+        routing: ``"vs"`` (Eq. 3.6) or ``"dynamic"`` (Eq. 2.7–2.8).
+        routing_iterations: Parent computations per routing (1 = none).
+        types: Capsule types at strides 1, 2, 4, 8 (stride 1: before the class capsules).
+        matrix_sizes: ``d`` at strides 1, 2, 4, 8; a payload is ``2 d²`` numbers.
+        kernel_size: Window of the convolutional capsules (SegCaps uses 5; 3 is cheaper).
+        coord_add: Add image coordinates to pose votes (§3.1.1).
+        class_score: ``"appearance"`` or ``"pose-appearance"`` (Eq. 3.7, see module doc).
+    """
+
+    num_classes: int = 6
+    in_channels: int = 3
+    kind: str = "pose-appearance"
+    routing: str = "vs"
+    routing_iterations: int = 3
+    types: tuple[int, int, int, int] = (2, 2, 2, 2)
+    matrix_sizes: tuple[int, int, int, int] = (2, 2, 2, 2)  # 2 x 2 pose and appearance matrices
+    kernel_size: int = 3
+    coord_add: bool = True
+    class_score: str = "appearance"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "types", tuple(self.types))  # yaml gives a list
+        object.__setattr__(self, "matrix_sizes", tuple(self.matrix_sizes))
+        assert self.kind in CAPSULE_KINDS, f"kind {self.kind!r} not in {CAPSULE_KINDS}"
+        assert self.routing in ROUTINGS, f"routing {self.routing!r} not in {sorted(ROUTINGS)}"
+        assert len(self.types) == 4 and len(self.matrix_sizes) == 4, "one entry per stride 1, 2, 4, 8"
+        assert self.class_score in ("appearance", "pose-appearance"), f"class_score {self.class_score!r}"
+        assert self.kind == "pose-appearance" or self.class_score == "appearance", \
+            "vector capsules have no pose: use class_score='appearance' (their length)"
+
+
+class CapsuleSegNet(nn.Module):
+    """Capsule encoder–decoder returning per-pixel class scores (Fig. 3.2, Eq. 3.7).
+
+    ``forward(x [B, C, H, W]) -> [B, num_classes, H, W]``: the length of each class
+    capsule, in [0, 1), so ``scores.argmax(1)`` is Eq. 3.7's label. ``H`` and ``W`` must
+    be multiples of :attr:`stride` (8). ``forward_capsules`` returns the class capsules
+    themselves, ``[B, num_classes, D, H, W]``.
+    """
+
+    stride = 8
+
+    def __init__(self, config: CapsuleSegConfig = CapsuleSegConfig()) -> None:
+        super().__init__()
+        self.config = c = config
+        dims = [2 * d * d for d in c.matrix_sizes]
+        t = c.types
+
+        def caps(ci, di, co, do, stride=1, transposed=False, k=c.kernel_size):
+            return ConvCapsule(ci, di, co, do, 2 * stride if transposed else k, stride, c.kind, c.routing,
+                               c.routing_iterations, c.coord_add, transposed)
+
+        # The stem's channels are one primary capsule per pixel (SegCaps' "reshape" of conv1).
+        self.stem = nn.Sequential(nn.Conv2d(c.in_channels, dims[0], 5, padding=2), nn.ReLU(inplace=True))
+        self.down = nn.ModuleList([
+            nn.Sequential(caps(1 if i == 0 else t[i], dims[i], t[i + 1], dims[i + 1], stride=2),
+                          caps(t[i + 1], dims[i + 1], t[i + 1], dims[i + 1]))
+            for i in range(3)])
+        skip_types = (1, t[1], t[2])  # capsule types kept at strides 1, 2, 4
+        self.up = nn.ModuleList([caps(t[i + 1], dims[i + 1], t[i], dims[i], stride=2, transposed=True)
+                                 for i in range(3)])
+        self.fuse = nn.ModuleList([caps(t[i] + skip_types[i], dims[i], t[i], dims[i]) for i in (1, 2)])
+        self.classes = caps(t[0] + 1, dims[0], c.num_classes, dims[0], k=1)
+        self.feature_info = [{"channels": t[i + 1] * dims[i + 1], "stride": 2 ** (i + 1)} for i in range(3)]
+
+    def _check(self, x: torch.Tensor) -> None:
+        if x.ndim != 4 or x.shape[1] != self.config.in_channels:
+            raise ValueError(f"expected [B, {self.config.in_channels}, H, W], got {list(x.shape)}")
+        if x.shape[-2] % self.stride or x.shape[-1] % self.stride:
+            raise ValueError(f"H, W = {tuple(x.shape[-2:])} must be multiples of the stride {self.stride}")
+        if not torch.isfinite(x).all():
+            raise ValueError("input holds NaN or inf")
+
+    def _encode(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Capsules at strides 1, 2, 4, 8, each ``[B, T, D, H/s, W/s]``."""
+        self._check(x)
+        levels = [self.stem(x).unsqueeze(1)]  # [B, 1, D0, H, W]
+        for block in self.down:
+            levels.append(block(levels[-1]))
+        return levels
+
+    def forward_features(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Encoder capsules at strides 2, 4, 8, flattened to ``[B, T·D, H/s, W/s]``."""
+        return [level.flatten(1, 2) for level in self._encode(x)[1:]]
+
+    def forward_capsules(self, x: torch.Tensor) -> torch.Tensor:
+        """Class capsules ``[B, num_classes, D0, H, W]`` (pose half first for pose-appearance)."""
+        levels = self._encode(x)
+        y = levels[3]
+        for i in (2, 1, 0):
+            y = torch.cat([self.up[i](y), levels[i]], 1)  # [B, T_i + skip types, D_i, H/2^i, W/2^i]
+            y = self.fuse[i - 1](y) if i > 0 else y
+        return self.classes(y)
+
+    def scores(self, capsules: torch.Tensor) -> torch.Tensor:
+        """Eq. 3.7's per-class score of class capsules ``[B, K, D, H, W]`` → ``[B, K, H, W]``."""
+        if self.config.kind == "vector":
+            return capsules.norm(dim=2)
+        pose, appearance = capsules.chunk(2, 2)
+        score = appearance.norm(dim=2)
+        if self.config.class_score == "pose-appearance":
+            score = score * pose.norm(dim=2) / self.config.matrix_sizes[0]
+        return score
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Images ``[B, C, H, W]`` (scaled to [-1, 1]) → class scores ``[B, K, H, W]`` in [0, 1)."""
+        return self.scores(self.forward_capsules(x))
+
+
+def _build(overrides: dict, **arch) -> CapsuleSegNet:
+    return CapsuleSegNet(CapsuleSegConfig(**{**arch, **overrides}))
+
+
+@register("segcaps-pa", test_input=(3, 32, 32))
+def segcaps_pa(**overrides) -> CapsuleSegNet:
+    """The thesis' capsules: pose + appearance matrices, VS routing (§3.1.1, Table 4.2)."""
+    return _build(overrides, kind="pose-appearance", routing="vs")
+
+
+@register("capvec-vs", test_input=(3, 32, 32))
+def capvec_vs(**overrides) -> CapsuleSegNet:
+    """CapVec-VS: one vector per capsule, VS routing (Table 4.3)."""
+    return _build(overrides, kind="vector", routing="vs")
+
+
+@register("capvec-dr", test_input=(3, 32, 32))
+def capvec_dr(**overrides) -> CapsuleSegNet:
+    """CapVec-DR: one vector per capsule, dynamic routing (Eq. 2.7–2.9, Table 4.3)."""
+    return _build(overrides, kind="vector", routing="dynamic")

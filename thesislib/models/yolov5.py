@@ -1,0 +1,255 @@
+"""YOLOv5 (release v5.0) and the thesis' attention and Swin-Transformer variants (§3.1.3).
+
+YOLOv5 by G. Jocher et al. (ultralytics/yolov5, tag v5.0, April 2021, GPL-3.0); this is a
+re-implementation from the published architecture, in Python rather than yaml. v5.0 is the
+version the thesis quotes (yolov5s: 7.3 M parameters, 17.0 GFLOPs at 640, Table 5.1): a
+Focus stem, C3 blocks, SPP(5, 9, 13) at the end of the backbone, a PANet neck, SiLU
+everywhere, and a Detect head with three anchors per level. All sizes come from two factors
+(``depth`` scales the number of bottlenecks, ``width`` the channels): n 0.33/0.25,
+s 0.33/0.50, m 0.67/0.75 (n appeared in v6.0; here it is the v5.0 layout at width 0.25).
+
+The thesis' modifications (§3.1.3, Table 4.7), each one config field:
+
+* ``attn="cbam"``: CBAM after each of the four concatenations of the neck;
+* ``attn="se"`` / ``"ca"``: SE or Coordinate Attention after the last backbone layer;
+* ``attn="se", attn_at="c3"``: an SE block inside every bottleneck of the backbone C3s
+  ("all occurrences of C3 in the backbone are replaced");
+* ``transformer=True``: the last C3 of the head (the P5 output) becomes ``C3STR``, a C3
+  whose bottlenecks are a Swin stage of W-MSA/SW-MSA pairs (Eq. 3.25–3.28).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from itertools import product
+
+import torch
+import torch.nn as nn
+
+from thesislib.models.attention import get_attn
+from thesislib.models.common import C3, SPP, ConvBNAct, Focus, make_divisible
+from thesislib.models.registry import register
+from thesislib.models.swin import SwinStage
+
+__all__ = ["ANCHORS", "C3STR", "Detect", "YOLOv5", "YOLOv5Config", "decode"]
+
+#: The v5.0 default anchors (w, h) in pixels at a 640 input, for P3/8, P4/16 and P5/32.
+ANCHORS = (((10, 13), (16, 30), (33, 23)),
+           ((30, 61), (62, 45), (59, 119)),
+           ((116, 90), (156, 198), (373, 326)))
+STRIDES = (8, 16, 32)
+
+
+class C3STR(C3):
+    """C3 with a Swin stage in place of its bottlenecks (the "Swin-Transformer encoder in
+    the head", Eq. 3.25–3.28). ``depth`` counts W-MSA/SW-MSA *pairs*, so even the smallest
+    model gets both the windowed and the shifted-window attention; one head per 32 channels."""
+
+    def __init__(self, in_chans: int, out_chans: int, depth: int = 1, window_size: int = 8) -> None:
+        super().__init__(in_chans, out_chans, middle=lambda c: SwinStage(
+            c, depth=2 * depth, num_heads=max(c // 32, 1), window_size=window_size))
+
+
+def decode(outputs: list[torch.Tensor], anchors: torch.Tensor, strides: tuple[int, ...]) -> torch.Tensor:
+    """Raw head outputs to boxes, Eq. 3.8–3.11, for all levels at once.
+
+    ``b_xy = (2 sigma(t_xy) - 0.5 + c_xy) * stride`` and ``b_wh = p_wh (2 sigma(t_wh))^2``,
+    where ``c_xy`` is the cell's top-left corner and ``p_wh`` the anchor in pixels.
+
+    Args:
+        outputs: per level ``[B, A, H, W, 5 + num_classes]`` logits (``YOLOv5.forward``).
+        anchors: ``[L, A, 2]`` pixels.
+        strides: per level.
+
+    Returns:
+        ``[B, N, 5 + num_classes]``: ``cx, cy, w, h`` in input pixels, objectness and class
+        probabilities (sigmoids), ``N = sum_l A H_l W_l``.
+    """
+    decoded = []
+    for y, anchor, stride in zip(outputs, anchors, strides):
+        B, A, H, W, no = y.shape
+        gy, gx = torch.meshgrid(torch.arange(H, device=y.device), torch.arange(W, device=y.device),
+                                indexing="ij")
+        grid = torch.stack([gx, gy], dim=-1).view(1, 1, H, W, 2).to(y.dtype)  # [1, 1, H, W, 2]
+        p = y.sigmoid()
+        xy = (p[..., :2] * 2 - 0.5 + grid) * stride  # Eq. 3.8–3.9
+        wh = (p[..., 2:4] * 2) ** 2 * anchor.view(1, A, 1, 1, 2).to(y.dtype)  # Eq. 3.10–3.11
+        decoded.append(torch.cat([xy, wh, p[..., 4:]], dim=-1).view(B, A * H * W, no))  # [B, AHW, no]
+    return torch.cat(decoded, dim=1)  # [B, N, no]
+
+
+class Detect(nn.Module):
+    """One 1x1 convolution per level predicting ``A x (5 + num_classes)`` values per cell.
+
+    Biases start as in the reference: objectness from 8 objects per 640x640 image spread
+    over the level's cells, classes from a prior of 0.6 / (num_classes - 0.99).
+    """
+
+    def __init__(self, num_classes: int, channels: tuple[int, ...], anchors=ANCHORS,
+                 strides: tuple[int, ...] = STRIDES) -> None:
+        super().__init__()
+        assert len(channels) == len(anchors) == len(strides), "one anchor set and stride per level"
+        self.num_classes, self.num_outputs = num_classes, 5 + num_classes
+        self.num_anchors, self.strides = len(anchors[0]), tuple(strides)
+        self.register_buffer("anchors", torch.tensor(anchors, dtype=torch.float32))  # [L, A, 2] pixels
+        self.convs = nn.ModuleList(nn.Conv2d(c, self.num_anchors * self.num_outputs, 1) for c in channels)
+        with torch.no_grad():
+            for conv, stride in zip(self.convs, strides):
+                bias = conv.bias.view(self.num_anchors, self.num_outputs)
+                bias[:, 4] += math.log(8 / (640 / stride) ** 2)
+                bias[:, 5:] += math.log(0.6 / (num_classes - 0.99))
+
+    def forward(self, features: list[torch.Tensor]) -> list[torch.Tensor]:
+        outputs = []
+        for x, conv in zip(features, self.convs):
+            B, _, H, W = x.shape
+            y = conv(x).view(B, self.num_anchors, self.num_outputs, H, W)
+            outputs.append(y.permute(0, 1, 3, 4, 2).contiguous())  # [B, A, H, W, 5 + num_classes]
+        return outputs
+
+
+@dataclass(frozen=True)
+class YOLOv5Config:
+    """YOLOv5 v5.0 settings; the defaults are yolov5s with the COCO classes.
+
+    Attributes:
+        depth: bottleneck-count multiple (s: 0.33).
+        width: channel multiple (s: 0.50).
+        num_classes: 80 for COCO; the thesis detects one class, vehicle.
+        attn: ``None``, ``"se"``, ``"ca"``, ``"cbam"`` (or any name of ``get_attn``).
+        attn_at: where ``attn`` goes: ``"neck"`` after every neck concatenation,
+            ``"backbone"`` after the last backbone layer, ``"c3"`` inside every backbone C3.
+        transformer: the head's P5 C3 becomes :class:`C3STR`.
+        window_size: of the Swin attention (8, a divisor of 640 / 32 = 20 ... padded).
+    """
+
+    depth: float = 0.33
+    width: float = 0.50
+    num_classes: int = 80
+    in_chans: int = 3
+    attn: str | None = None
+    attn_at: str = "neck"
+    transformer: bool = False
+    window_size: int = 8
+    anchors: tuple = ANCHORS
+
+    def __post_init__(self) -> None:
+        assert self.attn_at in ("neck", "backbone", "c3"), f"attn_at {self.attn_at!r}"
+        assert self.num_classes >= 1, "num_classes must be >= 1"
+
+
+class YOLOv5(nn.Module):
+    """YOLOv5 v5.0: backbone (Focus, CSP stages, SPP), PANet neck, Detect head (§3.1.3).
+
+    ``forward(x)`` takes ``[B, 3, H, W]`` with H and W multiples of 32 and returns the raw
+    head outputs, a list over P3, P4, P5 of ``[B, A, H/s, W/s, 5 + num_classes]`` logits
+    (``losses.yolo.YOLOLoss`` reads them; :meth:`decode` turns them into boxes).
+    """
+
+    def __init__(self, cfg: YOLOv5Config = YOLOv5Config()) -> None:
+        super().__init__()
+        self.cfg = cfg
+        ch = lambda c: make_divisible(c * cfg.width, 8)  # noqa: E731
+        n = lambda k: max(round(k * cfg.depth), 1)  # noqa: E731
+        attn = lambda where: (lambda c: get_attn(cfg.attn, c)) if cfg.attn and cfg.attn_at == where else None  # noqa: E731
+        in_c3 = attn("c3")
+        c1, c2, c3, c4, c5 = ch(64), ch(128), ch(256), ch(512), ch(1024)
+        # Backbone: strides 2, 4, 8 (P3), 16 (P4), 32 (P5).
+        self.stem = Focus(cfg.in_chans, c1, 3)
+        self.stage2 = nn.Sequential(ConvBNAct(c1, c2, 3, 2), C3(c2, c2, n(3), attn=in_c3))
+        self.stage3 = nn.Sequential(ConvBNAct(c2, c3, 3, 2), C3(c3, c3, n(9), attn=in_c3))
+        self.stage4 = nn.Sequential(ConvBNAct(c3, c4, 3, 2), C3(c4, c4, n(9), attn=in_c3))
+        self.stage5 = nn.Sequential(ConvBNAct(c4, c5, 3, 2), SPP(c5, c5, (5, 9, 13)),
+                                    C3(c5, c5, n(3), shortcut=False, attn=in_c3))
+        self.backbone_attn = (attn("backbone") or (lambda c: nn.Identity()))(c5)
+        # Neck, top-down (FPN) then bottom-up (PAN); each concatenation may get an attention.
+        cat_attn = attn("neck") or (lambda c: nn.Identity())
+        self.lateral5 = ConvBNAct(c5, c4, 1)
+        self.upsample = nn.Upsample(scale_factor=2, mode="nearest")
+        self.cat_attn4 = cat_attn(2 * c4)
+        self.top_down4 = C3(2 * c4, c4, n(3), shortcut=False)
+        self.lateral4 = ConvBNAct(c4, c3, 1)
+        self.cat_attn3 = cat_attn(2 * c3)
+        self.out3 = C3(2 * c3, c3, n(3), shortcut=False)
+        self.down3 = ConvBNAct(c3, c3, 3, 2)
+        self.cat_attn4b = cat_attn(2 * c3)
+        self.out4 = C3(2 * c3, c4, n(3), shortcut=False)
+        self.down4 = ConvBNAct(c4, c4, 3, 2)
+        self.cat_attn5 = cat_attn(2 * c4)
+        self.out5 = (C3STR(2 * c4, c5, n(3), cfg.window_size) if cfg.transformer
+                     else C3(2 * c4, c5, n(3), shortcut=False))
+        self.detect = Detect(cfg.num_classes, (c3, c4, c5), cfg.anchors, STRIDES)
+        self.feature_info = [dict(channels=c, stride=s, module=m)
+                             for c, s, m in zip((c3, c4, c5), STRIDES, ("out3", "out4", "out5"))]
+
+    def forward_features(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """The three neck outputs P3, P4, P5 ``[B, C_l, H/s_l, W/s_l]`` that Detect reads."""
+        if x.ndim != 4 or x.shape[2] % 32 or x.shape[3] % 32:
+            raise ValueError(f"YOLOv5 needs [B, C, H, W] with H, W multiples of 32, got {tuple(x.shape)}"
+                             " (pad or resize the image, e.g. data.detection.letterbox)")
+        p3 = self.stage3(self.stage2(self.stem(x)))
+        p4 = self.stage4(p3)
+        p5 = self.backbone_attn(self.stage5(p4))
+        lat5 = self.lateral5(p5)
+        t4 = self.top_down4(self.cat_attn4(torch.cat([self.upsample(lat5), p4], 1)))  # [B, c4, H/16, W/16]
+        lat4 = self.lateral4(t4)
+        out3 = self.out3(self.cat_attn3(torch.cat([self.upsample(lat4), p3], 1)))  # [B, c3, H/8, W/8]
+        out4 = self.out4(self.cat_attn4b(torch.cat([self.down3(out3), lat4], 1)))  # [B, c4, H/16, W/16]
+        out5 = self.out5(self.cat_attn5(torch.cat([self.down4(out4), lat5], 1)))  # [B, c5, H/32, W/32]
+        return [out3, out4, out5]
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        return self.detect(self.forward_features(x))
+
+    def decode(self, outputs: list[torch.Tensor]) -> torch.Tensor:
+        """``[B, N, 5 + num_classes]`` boxes ``cx, cy, w, h`` (pixels) and probabilities, Eq. 3.8–3.11."""
+        return decode(outputs, self.detect.anchors, self.detect.strides)
+
+    def fuse(self) -> "YOLOv5":
+        """Fold every ConvBNAct's BatchNorm into its convolution, in place, for inference."""
+        for module in self.modules():
+            if isinstance(module, ConvBNAct):
+                module.fuse()
+        return self
+
+    def layer_table(self, image_size: tuple[int, int] = (640, 640)) -> list[dict]:
+        """One row per top-level layer: name, module type, parameters and output shape at
+        ``image_size`` (the table YOLOv5's ``parse_model`` prints at build time)."""
+        shapes: dict[str, tuple] = {}
+        hooks = [m.register_forward_hook(lambda m, i, o, name=name: shapes.__setitem__(
+            name, tuple(o.shape[1:]) if isinstance(o, torch.Tensor) else [tuple(t.shape[1:]) for t in o]))
+            for name, m in self.named_children()]
+        try:
+            with torch.no_grad():
+                was_training = self.training
+                self.eval()(torch.zeros(1, self.cfg.in_chans, *image_size))
+                self.train(was_training)
+        finally:
+            for hook in hooks:
+                hook.remove()
+        return [dict(name=name, module=type(m).__name__, params=sum(p.numel() for p in m.parameters()),
+                     output=shapes.get(name)) for name, m in self.named_children()]
+
+
+# --- registered variants: yolov5{n,s,m}[-ca|-se|-cbam][-tr], yolov5{n,s,m}-se-c3[-tr] -------
+
+SIZES = {"n": (0.33, 0.25), "s": (0.33, 0.50), "m": (0.67, 0.75)}
+#: Where the thesis puts each attention (§3.1.3): CBAM after the neck's concatenations, SE and
+#: CA after the last backbone layer; ``se-c3`` puts SE inside every backbone C3.
+ATTENTION_VARIANTS = {"": (None, "neck"), "-ca": ("ca", "backbone"), "-se": ("se", "backbone"),
+                      "-cbam": ("cbam", "neck"), "-se-c3": ("se", "c3")}
+
+
+def _variant(size: str, attn: str | None, attn_at: str, transformer: bool):
+    depth, width = SIZES[size]
+    base = YOLOv5Config(depth=depth, width=width, attn=attn, attn_at=attn_at, transformer=transformer)
+
+    def build(**overrides) -> YOLOv5:
+        return YOLOv5(replace(base, **overrides))
+
+    return build
+
+
+for _size, (_suffix, (_attn, _at)), _tr in product(SIZES, ATTENTION_VARIANTS.items(), (False, True)):
+    register(f"yolov5{_size}{_suffix}{'-tr' if _tr else ''}", test_input=(3, 64, 64))(
+        _variant(_size, _attn, _at, _tr))

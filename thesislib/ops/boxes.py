@@ -1,0 +1,146 @@
+"""Boxes: the IoU family (IoU, GIoU Eq. 3.13, DIoU, CIoU Eq. 3.14–3.15) and non-maximum suppression.
+
+Boxes are ``x1, y1, x2, y2`` (pixels, x2 >= x1, y2 >= y1) unless a name says ``cxcywh``.
+:func:`box_iou` works element-wise with broadcasting (what a loss needs: one prediction per
+target); :func:`box_iou_pairwise` gives the ``[N, M]`` matrix (what matching and NMS need).
+Both agree with ``torchvision.ops`` (``box_iou``, ``generalized_box_iou``,
+``distance_box_iou``, ``complete_box_iou``, ``nms``; tests/test_boxes.py).
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+__all__ = ["batched_nms", "box_area", "box_iou", "box_iou_pairwise", "check_boxes", "cxcywh_to_xyxy",
+           "nms", "non_max_suppression", "xyxy_to_cxcywh"]
+
+IOU_KINDS = ("iou", "giou", "diou", "ciou")
+
+
+def cxcywh_to_xyxy(boxes: torch.Tensor) -> torch.Tensor:
+    """``[..., 4]`` centre, width, height -> corners."""
+    cxcy, wh = boxes[..., :2], boxes[..., 2:4]
+    return torch.cat([cxcy - wh / 2, cxcy + wh / 2], dim=-1)  # [..., 4]
+
+
+def xyxy_to_cxcywh(boxes: torch.Tensor) -> torch.Tensor:
+    """``[..., 4]`` corners -> centre, width, height."""
+    return torch.cat([(boxes[..., :2] + boxes[..., 2:4]) / 2, boxes[..., 2:4] - boxes[..., :2]], dim=-1)
+
+
+def box_area(boxes: torch.Tensor) -> torch.Tensor:
+    """``[...]`` areas of ``[..., 4]`` boxes."""
+    return (boxes[..., 2] - boxes[..., 0]) * (boxes[..., 3] - boxes[..., 1])
+
+
+def check_boxes(boxes: torch.Tensor, name: str = "boxes") -> None:
+    """Raise ``ValueError`` unless ``boxes`` is ``[..., 4]``, finite, with x2 >= x1 and y2 >= y1."""
+    if boxes.shape[-1] != 4:
+        raise ValueError(f"{name} must be [..., 4] (x1, y1, x2, y2), got {tuple(boxes.shape)}")
+    if not torch.isfinite(boxes).all():
+        raise ValueError(f"{name} contain NaN or inf")
+    if ((boxes[..., 2] < boxes[..., 0]) | (boxes[..., 3] < boxes[..., 1])).any():
+        raise ValueError(f"{name} have x2 < x1 or y2 < y1; expected x1, y1, x2, y2 corners")
+
+
+def box_iou(a: torch.Tensor, b: torch.Tensor, kind: str = "iou", eps: float = 1e-7) -> torch.Tensor:
+    """IoU-family overlap of ``a`` and ``b`` (``[..., 4]``, broadcast against each other).
+
+    * ``iou``  = |A ∩ B| / |A ∪ B|;
+    * ``giou`` = IoU − |C \\ (A ∪ B)| / |C|, C the smallest enclosing box (Eq. 3.13);
+    * ``diou`` = IoU − ρ² / c², ρ the centre distance, c the diagonal of C;
+    * ``ciou`` = DIoU − α v, v = 4/π² (atan(w_gt/h_gt) − atan(w/h))², α = v / (1 − IoU + v),
+      ``b`` the ground truth (Eq. 3.14–3.15; α carries no gradient, as in Zheng et al.).
+
+    The loss is ``1 − box_iou(...)``. Returns ``[...]``.
+    """
+    if kind not in IOU_KINDS:
+        raise ValueError(f"kind must be one of {IOU_KINDS}, got {kind!r}")
+    lt, rb = torch.maximum(a[..., :2], b[..., :2]), torch.minimum(a[..., 2:4], b[..., 2:4])
+    inter = (rb - lt).clamp(min=0).prod(dim=-1)
+    union = box_area(a) + box_area(b) - inter
+    iou = inter / (union + eps)
+    if kind == "iou":
+        return iou
+    enclose_wh = torch.maximum(a[..., 2:4], b[..., 2:4]) - torch.minimum(a[..., :2], b[..., :2])
+    if kind == "giou":
+        enclose = enclose_wh.prod(dim=-1)
+        return iou - (enclose - union) / (enclose + eps)
+    diagonal = (enclose_wh ** 2).sum(dim=-1)  # c²
+    centre = (((a[..., :2] + a[..., 2:4]) - (b[..., :2] + b[..., 2:4])) ** 2).sum(dim=-1) / 4  # ρ²
+    diou = iou - centre / (diagonal + eps)
+    if kind == "diou":
+        return diou
+    wa, ha = a[..., 2] - a[..., 0], a[..., 3] - a[..., 1]
+    wb, hb = b[..., 2] - b[..., 0], b[..., 3] - b[..., 1]
+    v = (4 / math.pi ** 2) * (torch.atan(wb / (hb + eps)) - torch.atan(wa / (ha + eps))) ** 2
+    with torch.no_grad():
+        alpha = v / (1 - iou + v + eps)
+    return diou - alpha * v
+
+
+def box_iou_pairwise(a: torch.Tensor, b: torch.Tensor, kind: str = "iou") -> torch.Tensor:
+    """``[N, M]`` overlaps between every box of ``a`` ``[N, 4]`` and of ``b`` ``[M, 4]``."""
+    check_boxes(a, "a")
+    check_boxes(b, "b")
+    return box_iou(a[:, None], b[None], kind)  # [N, M]
+
+
+def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float) -> torch.Tensor:
+    """Greedy non-maximum suppression: keep the best-scoring box, drop every box overlapping it
+    by more than ``iou_threshold``, repeat. Returns kept indices, highest score first."""
+    check_boxes(boxes)
+    if not torch.isfinite(scores).all():
+        raise ValueError("scores contain NaN or inf")
+    order = torch.argsort(scores, descending=True, stable=True)
+    overlaps = box_iou(boxes[order][:, None], boxes[order][None]) > iou_threshold  # [N, N]
+    suppressed = torch.zeros(len(order), dtype=torch.bool)
+    keep = []
+    for i in range(len(order)):
+        if not suppressed[i]:
+            keep.append(i)
+            suppressed |= overlaps[i]
+    return order[torch.tensor(keep, dtype=torch.long)]
+
+
+def batched_nms(boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor,
+                iou_threshold: float) -> torch.Tensor:
+    """NMS within each label: boxes of different labels never suppress each other."""
+    if len(boxes) == 0:
+        return torch.zeros(0, dtype=torch.long)
+    # Shift each label's boxes to their own region of the plane, far from the others.
+    offsets = labels.to(boxes) * (boxes.max() - boxes.min() + 1)
+    return nms(boxes + offsets[:, None], scores, iou_threshold)
+
+
+def non_max_suppression(decoded: torch.Tensor, conf_threshold: float = 0.001, iou_threshold: float = 0.6,
+                        max_det: int = 300) -> list[dict[str, torch.Tensor]]:
+    """Detections per image from a detector's decoded output (YOLOv5's test settings).
+
+    Args:
+        decoded: ``[B, N, 5 + num_classes]``: ``cx, cy, w, h``, objectness, class
+            probabilities (``YOLOv5.decode``).
+        conf_threshold: keep candidates with objectness × class probability above it.
+        iou_threshold: class-wise NMS threshold.
+        max_det: most detections kept per image.
+
+    Returns:
+        Per image a dict of ``boxes`` ``[D, 4]`` xyxy, ``scores`` ``[D]``, ``labels`` ``[D]``,
+        the format ``metrics.mean_average_precision`` reads.
+
+    Raises:
+        ValueError: ``decoded`` holds NaN (a diverged model must not produce a silent mAP).
+    """
+    if decoded.ndim != 3 or decoded.shape[-1] < 6:
+        raise ValueError(f"decoded must be [B, N, 5 + num_classes], got {tuple(decoded.shape)}")
+    if torch.isnan(decoded).any():
+        raise ValueError("the detector's output contains NaN")
+    results = []
+    for image in decoded.detach().float().cpu():
+        scores, labels = (image[:, 5:] * image[:, 4:5]).max(dim=1)
+        keep = scores > conf_threshold
+        boxes, scores, labels = cxcywh_to_xyxy(image[keep, :4]), scores[keep], labels[keep]
+        kept = batched_nms(boxes, scores, labels, iou_threshold)[:max_det]
+        results.append(dict(boxes=boxes[kept], scores=scores[kept], labels=labels[kept]))
+    return results
