@@ -6,6 +6,9 @@ parts:
       - file: book/notation
       - file: book/data
       - file: notebooks/00_data
+  - caption: Chapters
+    chapters:
+      - file: notebooks/01_scene_segmentation
   - caption: Back matter
     chapters:
       - file: book/references

@@ -1,0 +1,384 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
+#   kernelspec:
+#     display_name: Python 3 (ipykernel)
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # Chapter 1: scene segmentation with pose-and-appearance capsules
+#
+# The thesis' first system (§3.1.1, §4.2.1, §5.4) segments a road scene into six classes
+# (vehicle, sky, tree, building, road, traffic sign) with a capsule network whose capsules
+# carry a **pose matrix** and an **appearance matrix**, routed locally by its **VS routing**,
+# and compares it with U-Net and SegNet of the same size and with two ablations whose
+# capsules are plain vectors: CapVec-DR (dynamic routing) and CapVec-VS (VS routing).
+#
+# After this chapter you can:
+#
+# * compute squash, dynamic routing (Eq. 2.7–2.9), Psquash and VS routing (Eq. 3.1–3.6) by
+#   hand and check them against the library;
+# * build the five models by name and check the thesis' equal-parameter condition;
+# * train them on SynthRoad with the same budget, read per-class IoU (Eq. 3.36) beside
+#   Tables 4.2–4.3, and test-loss curves as in Fig. 4.4;
+# * say, from three seeds, which differences between the models are larger than the spread
+#   between seeds (Tables 4.3 and 5.11), and run the models on real CamVid frames.
+
+# %% tags=["parameters"]
+# Parameters. The defaults run on a laptop CPU in minutes; FULL selects the thesis' settings
+# (§3.1.1, Table 4.1): 900 training frames of 128 x 128, Adadelta at learning rate 1, batch 1.
+FULL = False
+SEED = 0
+SIZE = 128 if FULL else 32  # square input side; the thesis resizes to 128 x 128
+N_TRAIN, N_TEST = (900, 300) if FULL else (96, 32)  # the thesis splits 1,200 frames 3 : 1
+STEPS = 30000 if FULL else 200
+BATCH = 1 if FULL else 4
+OPTIMIZER, LR = ("adadelta", 1.0) if FULL else ("adam", 1e-2)
+CAMVID_ROOT = None  # None: the bundled CamVid subset (or $THESISLIB_CAMVID_ROOT)
+CAMVID_SIZE = (360, 480) if FULL else (48, 64)
+CAMVID_STEPS = 2000 if FULL else 60
+RESULTS = "../results/segmentation_ablation.json"  # written by `python -m thesislib segment ablation`
+
+# %%
+import contextlib
+import io
+import json
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+from thesislib import cli, models, utils, viz, viz_segmentation as vs
+from thesislib.data import SEMANTIC_CLASSES
+from thesislib.data.segmentation import Augment, camvid_segmentation, synthroad_segmentation
+from thesislib.engine import TrainConfig
+from thesislib.models.capsule_layers import dynamic_routing, psquash, squash, vs_routing
+from thesislib.tasks import segmentation as task
+
+utils.seed_everything(SEED)
+# One thread: these small tensors gain little from two, and on a shared machine two
+# threads waiting on each other made every step several times slower (measured).
+utils.set_deterministic(True, threads=1)
+
+# %% [markdown]
+# ## Data: SynthRoad at the thesis' resolution convention
+#
+# The thesis trains on 1,200 Auckland motorway frames it labelled itself (not public). We use
+# SynthRoad frames with exact labels instead, rendered square, with pixel values scaled to
+# $[-1, 1]$ and the thesis' augmentations (§3.1.1): translation, scaling, rotation, elastic
+# deformation, intensity shift and scale. Pixels moved in from outside the frame are ignored
+# (label 255, black in the overlays), as are sidewalks and poles, which are not among the six
+# classes. Train and test frames are different scenes.
+
+# %%
+train_set = synthroad_segmentation(N_TRAIN, (SIZE, SIZE), seed=SEED, augment=Augment())
+test_set = synthroad_segmentation(N_TEST, (SIZE, SIZE), seed=SEED, start=N_TRAIN)
+counts = np.bincount(test_set.labels.ravel(), minlength=256)
+shares = {c: counts[k] / counts.sum() for k, c in enumerate(SEMANTIC_CLASSES)}
+print(f"{len(train_set)} training and {len(test_set)} test frames of {SIZE} x {SIZE}")
+print("test pixels per class:", ", ".join(f"{c} {s:.1%}" for c, s in shares.items()), f"ignored {counts[255] / counts.sum():.1%}")
+
+# %%
+demo = synthroad_segmentation(1, (128, 128), seed=SEED, start=N_TRAIN)
+torch.manual_seed(SEED)
+augmented = [demo.with_augment(None)[0]] + [demo.with_augment(Augment())[0] for _ in range(3)]
+panels = [vs.overlay(vs.image_from_tensor(x), y.numpy()) for x, y in augmented]
+fig = viz.show_strip(panels, ["original", "augmented", "augmented", "augmented"], ncols=4)
+
+# %% [markdown]
+# ## Capsules and dynamic routing (§2.3.1, Eq. 2.7–2.9)
+#
+# A capsule is a group of neurons whose output is a vector: its length says how likely an
+# entity is present, its direction how it looks. Each child capsule $i$ predicts each parent
+# $j$ with a vote $\hat u_{j|i}$; routing decides how much of each vote a parent receives:
+#
+# $$c_{ij} = \frac{\exp b_{ij}}{\sum_k \exp b_{ik}} \quad (2.7) \qquad
+#   b_{ij} \leftarrow b_{ij} + \hat u_{j|i}\cdot v_j \quad (2.8) \qquad
+#   v_j = \frac{\lVert s_j\rVert^2}{1+\lVert s_j\rVert^2}\frac{s_j}{\lVert s_j\rVert},\;
+#   s_j = \sum_i c_{ij}\hat u_{j|i} \quad (2.9)$$
+#
+# One routing step by hand for three children and two parents, then the library's
+# `dynamic_routing`:
+
+# %%
+u = torch.tensor([[[1.0, 0.0], [0.0, 1.0]],    # child 0 votes (parent 0, parent 1)
+                  [[0.9, 0.1], [-1.0, 0.0]],   # child 1 agrees with child 0 on parent 0
+                  [[0.0, 1.0], [0.0, 1.2]]])   # child 2 agrees with child 0 on parent 1
+b = torch.zeros(3, 2)
+for step in range(3):
+    c = b.softmax(1)                            # Eq. 2.7: each child splits itself over parents
+    v = squash((c[..., None] * u).sum(0), 1)    # Eq. 2.9
+    print(f"iteration {step + 1}: c =", np.round(c.double().numpy(), 3).tolist())
+    b = b + (u * v[None]).sum(-1)               # Eq. 2.8
+parents, couplings = dynamic_routing(u[None, ..., None, None], 3, "vector")
+assert torch.allclose(parents[0, ..., 0, 0], v, atol=1e-6) and torch.allclose(couplings[0, ..., 0, 0, 0], c)
+print("parent lengths |v_j|:", np.round(v.norm(dim=1).double().numpy(), 3).tolist(), "— the library agrees")
+
+# %% [markdown]
+# ## Pose and appearance matrices, VS routing (§3.1.1, Eq. 3.1–3.6)
+#
+# The thesis' capsule carries a pose matrix $P_i$ and an appearance matrix $A_i$. A child
+# votes for parent $n$ through two transformation matrices and a learned bias:
+#
+# $$P_{i\to n} = P_i T^P_{i\to n} \;(3.1) \qquad A_{i\to n} = (A_i + b_{i\to n}) T^A_{i\to n} \;(3.2)$$
+#
+# and the parent is the weighted sum, normalised by Psquash for the pose and squash for the
+# appearance, with VS routing's weights from the product of Frobenius inner products:
+#
+# $$P_n = \mathrm{Psquash}\Big(\sum_i \alpha_{i\to n} P_{i\to n}\Big) \;(3.3),\quad
+#   A_n = \mathrm{squash}\Big(\sum_i \alpha_{i\to n} A_{i\to n}\Big) \;(3.4),\quad
+#   \mathrm{Psquash}(P) = \frac{P}{\max\lvert P\rvert} \;(3.5)$$
+# $$c_{i\to n} = \langle P_{i\to n}, P_n\rangle_F\,\langle A_{i\to n}, A_n\rangle_F \;(3.6),
+#   \qquad \alpha_{i\to n} = \sigma(c_{i\to n})$$
+#
+# Where the thesis is silent we chose (each a config field of `CapsuleSegConfig`): weights
+# start at $\sigma(0) = 0.5$; 3 iterations; $2\times 2$ matrices; the image coordinates are
+# added to two entries of every pose vote. By hand, three children and one parent:
+
+# %%
+torch.manual_seed(1)
+P, A = torch.randn(3, 2, 2), torch.randn(3, 2, 2)          # three children's matrices
+TP, TA, bias = torch.randn(2, 2), torch.randn(2, 2), 0.1 * torch.randn(3, 2, 2)
+P_vote, A_vote = P @ TP, (A + bias) @ TA                    # Eq. 3.1, 3.2
+alpha = torch.full((3,), 0.5)
+for step in range(3):
+    P_n = psquash((alpha[:, None, None] * P_vote).sum(0).flatten(), 0).view(2, 2)   # Eq. 3.3, 3.5
+    A_n = squash((alpha[:, None, None] * A_vote).sum(0).flatten(), 0).view(2, 2)    # Eq. 3.4
+    if step < 2:
+        c = (P_vote * P_n).sum((1, 2)) * (A_vote * A_n).sum((1, 2))                 # Eq. 3.6
+        alpha = torch.sigmoid(c)
+        print(f"after iteration {step + 1}: c = {np.round(c.double().numpy(), 3).tolist()}, "
+              f"alpha = {np.round(alpha.double().numpy(), 3).tolist()}")
+votes = torch.cat([P_vote.flatten(1), A_vote.flatten(1)], 1)  # payload [pose | appearance] per child
+parent, weights = vs_routing(votes[None, :, None, :, None, None], 3, "pose-appearance")
+assert torch.allclose(parent[0, 0, :, 0, 0], torch.cat([P_n.flatten(), A_n.flatten()]), atol=1e-6)
+print("|A_n|_F =", f"{A_n.norm():.3f}; max|P_n| =", f"{P_n.abs().max():.3f} (Psquash) — the library agrees")
+
+# %% [markdown]
+# Unlike dynamic routing, VS routing does not split a child over parents (no softmax): with
+# vector capsules a child that agrees with the consensus gains weight and one that
+# contradicts it loses weight. Two children that agree and one that points the other way:
+
+# %%
+torch.manual_seed(0)
+agree = torch.randn(1, 1, 1, 8, 1, 1)
+votes = torch.cat([agree, 1.2 * agree + 0.3 * torch.randn_like(agree), -0.8 * agree], 1)  # [1, 3, 1, 8, 1, 1]
+trace = [vs_routing(votes, r, "vector")[1][0, :, 0, 0, 0, 0].double().numpy() for r in range(1, 6)]
+print("vector capsules, weights after 1..5 iterations:", [np.round(w, 3).tolist() for w in trace])
+fig = vs.plot_routing_weights(trace, ["child 0 (agrees)", "child 1 (agrees)", "child 2 (contradicts)"])
+pa = vs_routing(votes, 5, "pose-appearance")[1][0, :, 0, 0, 0, 0].double().numpy()
+print("the same votes read as [pose | appearance], weights after 5 iterations:", np.round(pa, 3).tolist())
+
+# %% [markdown]
+# Read as pose and appearance halves, the contradicting child is *not* down-weighted: its
+# pose and its appearance both point against the parent, so both inner products of Eq. 3.6
+# are negative and their product is positive. Eq. 3.6 rewards a child that agrees or
+# disagrees on both halves together; the thesis does not discuss this sign symmetry.
+
+# %% [markdown]
+# ## The segmentation network and its baselines (Fig. 3.2, §4.2.1)
+#
+# `segcaps-pa` is a SegCaps-style encoder–decoder (LaLonde & Bagci, 2018): the first
+# convolution's channels become one primary capsule per pixel, three stride-2 convolutional
+# capsule levels route locally (each parent hears only a $3\times3$ window, a capsule
+# type's transformation is shared over the image, Fig. 3.3), and deconvolutional capsules
+# restore the resolution with skip connections, ending in one capsule per class. A pixel's
+# label is its longest class capsule (Eq. 3.7; we take the appearance length $\lVert
+# A\rVert_F$, since Psquash fixes the pose's largest entry at 1).
+#
+# For a fair comparison the thesis gives U-Net and SegNet 16 channels per convolution,
+# 4 levels, linear upsampling, and the capsule network's number of parameters. CapVec-DR and
+# CapVec-VS replace both matrices by one vector of the same length.
+
+# %%
+names = list(task.MODELS)
+params = {name: utils.count_parameters(models.create(name)) for name in names}
+reference = params["segcaps-pa"]
+for name in names:
+    print(f"{name:>11}: {params[name]:>7,} parameters ({params[name] / reference - 1:+.1%} vs segcaps-pa)")
+for name in ("unet", "segnet"):
+    assert abs(params[name] / reference - 1) <= 0.15, name  # §4.2.1's equal-size condition
+classic = {n: utils.count_parameters(models.create(n, classic=True)) for n in ("unet", "segnet")}
+print("classic full-width versions:", ", ".join(f"{n} {c / 1e6:.1f} M" for n, c in classic.items()))
+x = torch.randn(1, 3, 128, 128)
+print("output of segcaps-pa for", list(x.shape), "->", list(models.create("segcaps-pa")(x).shape))
+
+# %% [markdown]
+# ## Training the five models with the same budget (§4.1.1)
+#
+# Capsule networks train with the margin loss on their class-capsule lengths (Eq. 2.10,
+# $m^+ = 0.9$, $m^- = 0.1$, $\lambda = 0.5$, per pixel), U-Net and SegNet with pixel-wise
+# softmax cross-entropy. Every model gets the same steps, batch, data order and
+# augmentation. The thesis trains with Adadelta at learning rate 1 for 30,000 iterations;
+# in our 200-step CPU budget Adadelta leaves every model far from converged, so the short
+# run uses Adam (`FULL = True` restores the thesis' optimiser). The test set is evaluated
+# every 10 steps for the curves below.
+
+# %%
+histories, trained = {}, {}
+start = time.perf_counter()
+for name in names:
+    config = TrainConfig(max_steps=STEPS, batch_size=BATCH, lr=LR, optimizer=OPTIMIZER, seed=SEED,
+                         eval_every=max(STEPS // 6, 1), log_every=10)
+    trained[name], histories[name] = task.train(name, train_set, test_set, config)
+print(f"trained five models in {time.perf_counter() - start:.0f} s wall")
+
+# %%
+fig = vs.plot_curves({n: histories[n] for n in ("capvec-dr", "capvec-vs", "segcaps-pa")},
+                     "eval_loss", "test margin loss (Eq. 2.10)", "Test loss of the capsule models (cf. Fig. 4.4)")
+for name in names:
+    curve = [h["eval_loss"] for h in histories[name] if "eval_loss" in h]
+    print(f"{name:>11}: test loss {curve[0]:.3f} -> {curve[-1]:.3f}")
+
+# %% [markdown]
+# ## Per-class IoU beside Tables 4.2 and 4.3 (Eq. 3.36)
+#
+# $\mathrm{IoU} = TP / (TP + FP + FN)$ per class over the whole test set (a streamed
+# confusion matrix), and the mean over classes (a class absent from both prediction and
+# ground truth would be left out). The thesis' numbers are for its Auckland dataset at
+# 128 × 128 after 30,000 iterations; ours for SynthRoad at the size above after 200 steps.
+# They show the same metric, not the same experiment.
+
+# %%
+THESIS = {  # Tables 4.2 and 4.3: vehicle, sky, tree, building, road, traffic sign, mIoU (per cent)
+    "segnet": (28.98, 82.87, 74.57, 84.81, 64.5, 27.52, 60.54), "unet": (40.23, 95.98, 86.28, 96.67, 77.28, 48.63, 74.18),
+    "capvec-dr": (36.52, 94.18, 84.17, 94.29, 77.64, 47.31, 72.35), "capvec-vs": (37.9, 95.25, 84.24, 95.75, 79.17, 48.89, 73.53),
+    "segcaps-pa": (39.26, 96.06, 86.31, 96.82, 79.67, 49.56, 74.61)}
+scores = {name: task.evaluate(trained[name], test_set) for name in names}
+rows = []
+for name in names:
+    rows.append([name, "ours", *scores[name]["iou"], scores[name]["miou"]])
+    rows.append(["", "thesis", *[v / 100 for v in THESIS[name]]])
+print(vs.format_table(rows, ["model", "", *SEMANTIC_CLASSES, "mIoU"]))
+
+# %%
+FLOOR = 0.45  # the quality this notebook must reach with segcaps-pa on held-out SynthRoad frames
+best = max(names, key=lambda n: scores[n]["miou"])
+print(f"segcaps-pa mIoU {scores['segcaps-pa']['miou']:.3f} (floor {FLOOR}); best of the five here: {best}")
+assert scores["segcaps-pa"]["miou"] >= FLOOR
+
+# %% [markdown]
+# Test frames with each model's prediction (black: ignored pixels):
+
+# %%
+with torch.no_grad():
+    x = torch.stack([test_set[i][0] for i in range(3)])
+    predictions = {name: task.predict(trained[name].eval(), x).numpy() for name in names}
+fig = vs.show_predictions([vs.image_from_tensor(im) for im in x], [test_set[i][1].numpy() for i in range(3)], predictions)
+
+# %% [markdown]
+# ## Seeds and resolution (Tables 4.3 and 5.11)
+#
+# One run per model cannot tell a real difference from luck: the seed alone changes the
+# initial weights, data order and augmentation. The ablation script trains every model at two
+# sizes (32 × 32 and 64 × 64, standing in for the thesis' 512 and 1024: twice the side, as
+# there) with three seeds each, the same budget as above, and writes `results/segmentation_ablation.json` with its command,
+# versions and machine. Regenerate it with
+#
+# ```
+# python -m thesislib segment ablation --out results/segmentation_ablation.json
+# ```
+#
+# First a very short run of the same script, so that this page proves it still works:
+
+# %%
+with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(io.StringIO()) as log:
+    status = cli.main(["segment", "ablation", "--models", "segnet", "segcaps-pa", "--seeds", "0", "--sizes", "16",
+                       "--steps", "2", "--train-frames", "4", "--test-frames", "2", "--out", f"{tmp}/short.json"])
+    short = json.load(open(f"{tmp}/short.json"))
+print(log.getvalue().replace(tmp, "<tmp>"), end="")  # the temporary folder's name changes per run
+assert status == 0 and len(short["results"]) == 2
+print("short run wrote", len(short["results"]), "results with keys", sorted(short["results"][0]))
+
+# %%
+report = json.load(open(RESULTS))
+summary = task.summarise(report)
+print("from", RESULTS, "| command:", report["command"], "| commit", report["git_hash"][:10])
+print("settings:", {k: report["settings"][k] for k in ("steps", "batch_size", "optimizer", "lr", "train_frames", "test_frames")})
+rows = [[name, f"{size} x {size}", s["miou_mean"], s["miou_std"], " ".join(f"{v:.3f}" for v in s["miou"])]
+        for (name, size), s in sorted(summary.items(), key=lambda kv: (task.MODELS.index(kv[0][0]), kv[0][1]))]
+print(vs.format_table(rows, ["model", "size", "mIoU mean", "std", "per seed"]))
+same = [r for r in report["results"] if r["model"] == "segcaps-pa" and r["size"] == SIZE and r["seed"] == SEED]
+if same and not FULL:
+    print(f"this page's segcaps-pa run vs the file's (same seed and size): {scores['segcaps-pa']['miou']:.3f} vs {same[0]['miou']:.3f}")
+
+# %% [markdown]
+# Is a gap larger than the spread? For each comparison the thesis makes, the difference of
+# the seed means beside the two seed standard deviations; we call a gap clear only when it
+# exceeds the sum of the two standard deviations.
+
+# %%
+def compare(a, b, size_a, size_b=None):
+    sa, sb = summary[(a, size_a)], summary[(b, size_b or size_a)]
+    gap, spread = sa["miou_mean"] - sb["miou_mean"], sa["miou_std"] + sb["miou_std"]
+    verdict = "clear" if abs(gap) > spread else "within the seed spread"
+    label = f"{a} - {b}" if size_b is None else f"{a}: {size_a} vs {size_b}"
+    return [label, f"{size_a} x {size_a}" if size_b is None else "", gap, spread, verdict]
+
+sizes = sorted({size for _, size in summary})
+pairs = [("segcaps-pa", "unet"), ("segcaps-pa", "segnet"), ("unet", "segnet"), ("segcaps-pa", "capvec-vs"),
+         ("capvec-vs", "capvec-dr")]
+rows = [compare(a, b, size) for size in sizes for a, b in pairs]
+rows += [compare(n, n, sizes[-1], sizes[0]) for n in ("segnet", "unet", "segcaps-pa")]
+print(vs.format_table(rows, ["comparison", "size", "gap", "std sum", "verdict"]))
+print("thesis (single runs): segcaps-pa - unet +0.0043, unet - segnet +0.1364, segcaps-pa - capvec-vs +0.0108, "
+      "capvec-vs - capvec-dr +0.0118; 1024 vs 512: segnet +0.0181, unet +0.0493, ours +0.0278")
+
+# %% [markdown]
+# ## Real frames: CamVid mapped to the six classes (Table 4.4)
+#
+# The bundled CamVid subset (SegNet's 360 × 480 version: 24 train, 8 test frames) maps Car,
+# Sky, Tree, Building, Road and SignSymbol to the six classes and ignores the rest
+# (`thesislib.data.camvid`). First the SynthRoad-trained models as they are, then U-Net and
+# segcaps-pa fine-tuned briefly on the 24 CamVid training frames. The thesis retrains on the
+# full CamVid (369 training frames) and reports 69.24 % mIoU over its classes.
+
+# %%
+camvid_train = camvid_segmentation(CAMVID_ROOT, "train", CAMVID_SIZE, augment=Augment())
+camvid_test = camvid_segmentation(CAMVID_ROOT, "test", CAMVID_SIZE)
+zero_shot = {name: task.evaluate(trained[name], camvid_test)["miou"] for name in names}
+start, tuned = time.perf_counter(), {}
+for name in ("unet", "segcaps-pa"):
+    config = TrainConfig(max_steps=CAMVID_STEPS, batch_size=BATCH, lr=LR, optimizer=OPTIMIZER, seed=SEED, log_every=10)
+    tuned[name], _ = task.train(name, camvid_train, None, config, initial_state=trained[name].state_dict())
+print(f"fine-tuned in {time.perf_counter() - start:.0f} s wall")
+
+# %%
+rows = [[name, zero_shot[name], task.evaluate(tuned[name], camvid_test)["miou"] if name in tuned else float("nan")]
+        for name in names]
+print(vs.format_table(rows, ["model", "CamVid test mIoU, SynthRoad weights", "after fine-tuning"]))
+with torch.no_grad():
+    x = torch.stack([camvid_test[i][0] for i in range(2)])
+    preds = {f"{n} (fine-tuned)": task.predict(tuned[n].eval(), x).numpy() for n in tuned}
+fig = vs.show_predictions([vs.image_from_tensor(im) for im in x], [camvid_test[i][1].numpy() for i in range(2)], preds)
+
+# %% [markdown]
+# ## Summary
+#
+# * The five models are in `thesislib.models` (`segcaps-pa`, `capvec-vs`, `capvec-dr`,
+#   `unet`, `segnet`); the capsule layers, squash/Psquash and both routings in
+#   `thesislib.models.capsule_layers`; the margin and cross-entropy losses in
+#   `thesislib.losses`; IoU in `thesislib.metrics`.
+# * U-Net and SegNet in the thesis' fair setting are within a few per cent of the capsule
+#   network's parameter count, as §4.2.1 requires.
+# * The tables above are computed on this page or loaded from the ablation file; the text
+#   states no gap the seed table does not show. Our models are trained for minutes on small
+#   synthetic frames, so their absolute IoU is far below the thesis' 30,000-iteration runs;
+#   whether the thesis' ordering holds is answered by the "gap vs spread" table, not by a
+#   single run.
+# * References: capsules and dynamic routing {cite}`sabour2017capsules`, coordinate addition
+#   {cite}`hinton2018matrix`, SegCaps {cite}`lalonde2018segcaps`, U-Net
+#   {cite}`ronneberger2015unet`, SegNet {cite}`badrinarayanan2017segnet`, CamVid
+#   {cite}`brostow2009camvid`, Adadelta {cite}`zeiler2012adadelta`, the thesis {cite}`thesis2023`.
+# * Capsules cost more than their parameter count suggests: every routing iteration touches
+#   a vote for every child type, parent type and pixel. `benchmarks/bench_segmentation.py`
+#   measures it.
