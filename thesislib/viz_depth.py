@@ -51,7 +51,7 @@ def show_shifted_windows(H: int = 8, W: int = 8, window: int = 4) -> plt.Figure:
 def show_depth_comparison(rgb: np.ndarray, gt: np.ndarray, predictions: dict[str, np.ndarray],
                           max_depth: float = 80.0, error_max: float = 0.5) -> plt.Figure:
     """Rows: RGB and ground truth, then per model its depth map and its absolute relative
-    error ``|d - d*| / d`` (black where the ground truth has no value)."""
+    error ``|d - d*| / d`` (left blank where the ground truth has no value)."""
     n = 1 + len(predictions)
     fig, axes = plt.subplots(n, 2, figsize=(10, 1.9 * n + 0.4), squeeze=False)
     valid = (gt > 0) & (gt < max_depth)
@@ -62,7 +62,6 @@ def show_depth_comparison(rgb: np.ndarray, gt: np.ndarray, predictions: dict[str
         error = np.where(valid, np.abs(pred - gt) / np.maximum(gt, 1e-3), np.nan)
         axes[row, 0].imshow(colorize_depth(pred, max_depth)), axes[row, 0].set_title(name)
         image = axes[row, 1].imshow(error, cmap="inferno", vmin=0, vmax=error_max, interpolation="nearest")
-        axes[row, 1].set_facecolor("black")
         axes[row, 1].set_title(f"{name}: abs rel error (0–{error_max})")
     if predictions:
         fig.colorbar(image, ax=axes[1:, 1].tolist(), shrink=0.8)
