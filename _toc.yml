@@ -9,6 +9,7 @@ parts:
   - caption: Chapters
     chapters:
       - file: notebooks/01_scene_segmentation
+      - file: notebooks/02_vehicle_detection
       - file: notebooks/04_depth_estimation
   - caption: Back matter
     chapters:

@@ -56,8 +56,7 @@ def show_detections(images: Sequence[np.ndarray], predictions: Sequence[dict], t
     n = len(images)
     nrows = -(-n // ncols)
     h, w = images[0].shape[:2]
-    fig, axes = plt.subplots(nrows, ncols, figsize=(10 * ncols / max(ncols, 1), 10 * nrows * h / w / ncols + 0.4 * nrows),
-                             squeeze=False)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(10, 10 * nrows * h / w / ncols + 0.4 * nrows), squeeze=False)
     for i, ax in enumerate(axes.flat):
         ax.axis("off")
         if i >= n:

@@ -70,7 +70,8 @@ class _YoloFolder:
         image = read_image(path)
         h, w = image.shape[:2]
         label_file = self.labels / f"{path.stem}.txt"
-        rows = np.loadtxt(label_file, ndmin=2) if label_file.exists() and label_file.stat().st_size else np.zeros((0, 5))
+        empty = not label_file.exists() or label_file.stat().st_size == 0
+        rows = np.zeros((0, 5)) if empty else np.loadtxt(label_file, ndmin=2)
         if rows.shape[1] != 5:
             raise ValueError(f"{label_file}: expected rows 'class cx cy w h', got {rows.shape[1]} columns")
         cx, cy, bw, bh = rows[:, 1] * w, rows[:, 2] * h, rows[:, 3] * w, rows[:, 4] * h

@@ -151,7 +151,8 @@ class YOLOv5(nn.Module):
         self.cfg = cfg
         ch = lambda c: make_divisible(c * cfg.width, 8)  # noqa: E731
         n = lambda k: max(round(k * cfg.depth), 1)  # noqa: E731
-        attn = lambda where: (lambda c: get_attn(cfg.attn, c)) if cfg.attn and cfg.attn_at == where else None  # noqa: E731
+        attn = lambda where: ((lambda c: get_attn(cfg.attn, c))  # noqa: E731
+                              if cfg.attn and cfg.attn_at == where else None)
         in_c3 = attn("c3")
         c1, c2, c3, c4, c5 = ch(64), ch(128), ch(256), ch(512), ch(1024)
         # Backbone: strides 2, 4, 8 (P3), 16 (P4), 32 (P5).

@@ -1,11 +1,13 @@
 """``python -m thesislib depth train|eval|ablation``: chapter 3 at full scale (thesis §4.1.2, §4.2.2).
 
-* ``depth train --data PATH [key=value ...]`` trains on real KITTI depth (the thesis' settings:
+Give ``key=value`` overrides before the ``--options`` (argparse reads them as one list).
+
+* ``depth train [key=value ...] --data PATH`` trains on real KITTI depth (the thesis' settings:
   ``size=[320,1024] batch_size=1 lr=1e-4 max_steps=<30 epochs>``) or, without ``--data``, on
   SynthRoad. ``PATH`` is a folder with ``rgb/`` + ``depth/`` 16-bit PNGs, a KITTI object
   root (``training/velodyne`` projected), or, with ``--split-file``, the root of the raw
   images for a BTS-style Eigen split list whose depth lives under ``--depth-root``.
-* ``depth eval --data PATH --checkpoint CKPT`` prints the KITTI metrics (Garg crop by
+* ``depth eval [key=value ...] --data PATH --checkpoint CKPT`` prints the KITTI metrics (Garg crop by
   default, 80 m cap) averaged per image.
 * ``depth ablation --out results/depth_ablation.json`` runs the seeds × models × steps sweep
   on SynthRoad that the chapter's tables show.

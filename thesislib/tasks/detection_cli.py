@@ -107,9 +107,11 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _ablation(args: argparse.Namespace) -> int:
     size = tuple(args.size) if args.size != [640, 640] else ablation.AblationConfig.image_size
-    cfg = dataclasses.replace(ablation.AblationConfig(), variants=tuple("" if v == "plain" else f"-{v}" for v in args.variants), seeds=tuple(args.seeds),
-                              steps=args.steps, batch_size=args.batch_size, size_letter=args.size_letter, width=args.width, image_size=size,
-                              train_frames=args.train_frames, val_frames=args.val_frames)
+    variants = tuple("" if v == "plain" else f"-{v}" for v in args.variants)
+    cfg = dataclasses.replace(ablation.AblationConfig(), variants=variants, seeds=tuple(args.seeds),
+                              steps=args.steps, batch_size=args.batch_size, size_letter=args.size_letter,
+                              width=args.width, image_size=size, train_frames=args.train_frames,
+                              val_frames=args.val_frames)
     command = "python -m thesislib " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["detect"] else None
     report = ablation.run_ablation(cfg, out=args.out or "results/detection_ablation.json", progress=True,
                                    command=command)
