@@ -16,14 +16,15 @@ import torch
 
 from engine_script import TinyMLP, make_dataset, make_trainer
 from thesislib import checkpoint as ckpt
-from thesislib.engine import TrainConfig, Trainer, epoch_batches, evaluate, load_checkpoint
+from thesislib.engine import TrainConfig, Trainer, epoch_batches, evaluate, learning_rate, load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "tests" / "engine_script.py"
 # 40 samples / batch 4 = 10 steps per epoch: 12 steps cross an epoch boundary, and a
 # resume from step 4 starts mid-epoch.
 RUN = ["max_steps=12", "batch_size=4", "checkpoint_every=4", "log_every=2", "eval_every=6",
-       "lr=1e-2", "grad_clip=1.0", "weight_decay=1e-4", "progress=false"]
+       "lr=1e-2", "grad_clip=1.0", "weight_decay=1e-4", "progress=false",
+       "lr_schedule=cosine", "warmup_steps=3", "final_lr_ratio=0.2"]  # the rate changes every step
 
 
 def run_script(out: Path, *overrides: str, env: dict | None = None, torchrun: bool = False,
@@ -203,3 +204,18 @@ def test_trainer_without_checkpoints_runs_and_rejects_bad_config():
     assert [row["step"] for row in trainer.fit()] == [1, 2, 3]
     with pytest.raises(ValueError, match="optimizer 'rmsprop' unknown"):
         TrainConfig(optimizer="rmsprop")
+
+
+def test_learning_rate_schedule_and_history():
+    cosine = TrainConfig(max_steps=11, lr=0.1, lr_schedule="cosine", warmup_steps=4, final_lr_ratio=0.2)
+    rates = [learning_rate(cosine, step) for step in range(11)]
+    # warm-up ramps linearly to the cosine's value; the cosine ends exactly at lr * 0.2
+    assert rates[0] == pytest.approx(0.1 * (0.2 + 0.8 * (1 + torch.cos(torch.tensor(0.0)).item()) / 2) / 4)
+    assert rates[10] == pytest.approx(0.02) and rates[5] == pytest.approx(0.1 * (0.2 + 0.8 * 0.5))
+    assert all(a >= b for a, b in zip(rates[3:], rates[4:]))
+    assert learning_rate(TrainConfig(lr=0.3), 999) == 0.3
+    trainer = Trainer(TinyMLP(), dataclasses.replace(cosine, batch_size=8, log_every=1, progress=False),
+                      make_dataset(), lambda m, b: (torch.nn.functional.cross_entropy(m(b[0]), b[1]), {}))
+    assert [round(row["lr"], 12) for row in trainer.fit()] == [round(r, 12) for r in rates]
+    with pytest.raises(ValueError, match="lr_schedule 'step' unknown"):
+        TrainConfig(lr_schedule="step")

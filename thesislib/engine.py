@@ -35,7 +35,7 @@ from thesislib import checkpoint as ckpt
 from thesislib.checkpoint import load_checkpoint, save_checkpoint
 from thesislib.utils import git_hash, seed_everything
 
-__all__ = ["OPTIMIZERS", "TrainConfig", "Trainer", "epoch_batches", "evaluate",
+__all__ = ["OPTIMIZERS", "TrainConfig", "Trainer", "epoch_batches", "evaluate", "learning_rate",
            "load_checkpoint", "save_checkpoint", "unwrap"]
 
 LossFn = Callable[[nn.Module, Any], tuple[torch.Tensor, dict[str, float]]]
@@ -55,7 +55,13 @@ class TrainConfig:
         batch_size: Global batch; under DDP each of the N ranks takes ``batch_size / N``.
             An epoch is ``len(dataset) // batch_size`` full batches (the remainder is
             dropped, so every step and every rank sees the same batch size).
-        lr: Learning rate, constant over the run.
+        lr: Peak learning rate.
+        lr_schedule: ``"constant"``, or ``"cosine"``: from ``lr`` down to ``lr * final_lr_ratio``
+            at ``max_steps`` along half a cosine (YOLOv5's one-cycle schedule, lrf 0.2). The
+            rate is a function of the step alone, so a resumed run follows the same curve.
+        warmup_steps: Ramp the rate linearly from ``lr / warmup_steps`` to the schedule's
+            value over these first steps (what keeps Adam stable at a large rate).
+        final_lr_ratio: The cosine schedule's last rate as a fraction of ``lr``.
         optimizer: A key of :data:`OPTIMIZERS`.
         weight_decay: L2 penalty (decoupled for AdamW).
         momentum: SGD momentum only.
@@ -79,6 +85,9 @@ class TrainConfig:
     max_steps: int = 1000
     batch_size: int = 8
     lr: float = 1e-4
+    lr_schedule: str = "constant"
+    warmup_steps: int = 0
+    final_lr_ratio: float = 0.0
     optimizer: str = "adam"
     weight_decay: float = 0.0
     momentum: float = 0.9
@@ -99,6 +108,11 @@ class TrainConfig:
         object.__setattr__(self, "betas", tuple(self.betas))  # yaml gives a list
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(f"optimizer {self.optimizer!r} unknown; choose from {sorted(OPTIMIZERS)}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(f"lr_schedule {self.lr_schedule!r} unknown; choose 'constant' or 'cosine'")
+        if self.warmup_steps < 0 or not 0 <= self.final_lr_ratio <= 1:
+            raise ValueError(f"warmup_steps must be >= 0 and final_lr_ratio in [0, 1], "
+                             f"got {self.warmup_steps} and {self.final_lr_ratio}")
         for name in ("max_steps", "batch_size", "checkpoint_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -110,6 +124,17 @@ OPTIMIZERS: dict[str, Callable[[Iterable[nn.Parameter], TrainConfig], torch.opti
     "sgd": lambda p, c: torch.optim.SGD(p, lr=c.lr, momentum=c.momentum, weight_decay=c.weight_decay),
     "adadelta": lambda p, c: torch.optim.Adadelta(p, lr=c.lr, weight_decay=c.weight_decay),
 }
+
+
+def learning_rate(config: TrainConfig, step: int) -> float:
+    """The rate of optimisation step ``step`` (0-based) under ``config``'s schedule."""
+    factor = 1.0
+    if config.lr_schedule == "cosine":
+        progress = min(step / max(config.max_steps - 1, 1), 1.0)
+        factor = config.final_lr_ratio + (1 - config.final_lr_ratio) * (1 + math.cos(math.pi * progress)) / 2
+    if step < config.warmup_steps:
+        factor *= (step + 1) / config.warmup_steps
+    return config.lr * factor
 
 
 def epoch_batches(num_samples: int, batch_size: int, seed: int, epoch: int,
@@ -319,6 +344,8 @@ class Trainer:
 
     def _train_step(self, model: nn.Module, batch: Any) -> None:
         c = self.config
+        for group in self.optimizer.param_groups:
+            group["lr"] = learning_rate(c, self.step)
         loss, logs = self.loss_fn(model, _to_device(batch, self.device))
         if not torch.isfinite(loss):
             raise FloatingPointError(f"loss is {loss.item()} at step {self.step + 1}")
