@@ -81,3 +81,7 @@ def test_detect_ablation_command_writes_results(tmp_path):
     assert report["command"].startswith("python -m thesislib detect ablation") or "run_ablation" in report["command"]
     assert report["config"]["image_size"] == [64, 192] and report["environment"]["torch"] == torch.__version__
     assert all(0 <= r["map50"] <= 1 or np.isnan(r["map50"]) for r in report["runs"])
+    # started again with the same settings, it keeps the finished run instead of redoing it
+    assert main(["detect", "ablation", "--out", str(out), "--variants", "cbam-tr", "--seeds", "0", "--steps", "1",
+                 "--batch-size", "2", "--train-frames", "2", "--val-frames", "2", "--size", "64", "192"]) == 0
+    assert json.loads(out.read_text())["runs"][0]["train_seconds"] == report["runs"][0]["train_seconds"]

@@ -51,6 +51,7 @@ class AblationConfig:
         variants: registry suffixes (keys of :data:`VARIANTS`).
         seeds: one run per seed and variant (weights, data order and flips follow it).
         steps, batch_size, optimizer, lr: training budget, the same for every run.
+        lr_schedule, warmup_steps, final_lr_ratio: the rate's curve (``engine.TrainConfig``).
         image_size: ``(H, W)`` of the SynthRoad frames.
         train_frames, val_frames: SynthRoad frames (held-out ones come from other seeds' scenes).
     """
@@ -59,10 +60,13 @@ class AblationConfig:
     width: float | None = 0.125
     variants: tuple[str, ...] = tuple(VARIANTS)
     seeds: tuple[int, ...] = (0, 1)
-    steps: int = 300
+    steps: int = 400
     batch_size: int = 8
     optimizer: str = "adam"
-    lr: float = 2e-3
+    lr: float = 3e-3
+    lr_schedule: str = "cosine"
+    warmup_steps: int = 40
+    final_lr_ratio: float = 0.05
     image_size: tuple[int, int] = (128, 416)
     train_frames: int = 256
     val_frames: int = 64
@@ -84,19 +88,39 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
                  progress: bool = False, command: str | None = None) -> dict:
     """Train and evaluate every variant for every seed; write the report to ``out`` (JSON).
 
+    The report is rewritten (atomically) after every run, so an interrupted ablation keeps
+    what it finished; started again with the same ``cfg`` and ``out`` it skips those runs.
+
     Returns:
         ``{"command", "config", "environment", "runs": [{variant, name, seed, map50,
         map50_95, precision, recall, fps, params, gflops_640, train_seconds}, ...]}``.
     """
     runs = []
+    if out is not None and Path(out).exists():
+        previous = json.loads(Path(out).read_text())
+        if previous.get("config") == json.loads(json.dumps(asdict(cfg))):
+            runs = previous["runs"]
+    done = {(r["variant"], r["seed"]) for r in runs}
+
+    def write() -> dict:
+        report = dict(command=command or f"run_ablation({cfg!r})", config=asdict(cfg),
+                      environment=utils.environment_info(), runs=runs)
+        if out is not None:
+            Path(out).parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(out, lambda f: f.write(json.dumps(report, indent=1).encode()))
+        return report
+
     with tempfile.TemporaryDirectory() as tmp:
         train_set, val_set = _datasets(cfg, Path(tmp))
         for suffix in cfg.variants:
             name = f"yolov5{cfg.size_letter}{suffix}"
             for seed in cfg.seeds:
+                if (suffix, seed) in done:
+                    continue
                 train_cfg = TrainConfig(max_steps=cfg.steps, batch_size=cfg.batch_size, optimizer=cfg.optimizer,
-                                        lr=cfg.lr, betas=(0.937, 0.999), seed=seed, progress=progress,
-                                        log_every=max(cfg.steps // 10, 1))
+                                        lr=cfg.lr, lr_schedule=cfg.lr_schedule, warmup_steps=cfg.warmup_steps,
+                                        final_lr_ratio=cfg.final_lr_ratio, betas=(0.937, 0.999), seed=seed,
+                                        progress=progress, log_every=max(cfg.steps // 10, 1))
                 start = time.perf_counter()
                 run = train_detector(name, train_set, train_cfg, **({} if cfg.width is None else {"width": cfg.width}))
                 seconds = time.perf_counter() - start
@@ -109,15 +133,11 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
                     params=utils.count_parameters(run.model),
                     gflops_640=utils.count_flops(run.model, torch.zeros(1, 3, 640, 640)) / 1e9,
                     train_seconds=seconds, history=run.history))
+                write()
                 if progress:
                     print(f"{name} seed {seed}: mAP@0.5 {metrics['map50']:.3f}, "
                           f"mAP@0.5:0.95 {metrics['map50_95']:.3f}", flush=True)
-    report = dict(command=command or f"run_ablation({cfg!r})", config=asdict(cfg),
-                  environment=utils.environment_info(), runs=runs)
-    if out is not None:
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(out, lambda f: f.write(json.dumps(report, indent=1).encode()))
-    return report
+    return write()
 
 
 def summary_rows(report: dict) -> list[dict]:
