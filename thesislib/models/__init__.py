@@ -12,5 +12,6 @@ from thesislib.models import siamrpn  # noqa: F401
 from thesislib.models import swin  # noqa: F401
 from thesislib.models import unet  # noqa: F401
 from thesislib.models import yolov5  # noqa: F401
+from thesislib.models import yolov7  # noqa: F401
 
 __all__ = ["ModelInfo", "available", "create", "info", "register"]

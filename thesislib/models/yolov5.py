@@ -31,7 +31,7 @@ from thesislib.models.common import C3, SPP, ConvBNAct, Focus, make_divisible
 from thesislib.models.registry import register
 from thesislib.models.swin import SwinStage
 
-__all__ = ["ANCHORS", "C3STR", "Detect", "YOLOv5", "YOLOv5Config", "decode"]
+__all__ = ["ANCHORS", "C3STR", "Detect", "YOLOv5", "YOLOv5Config", "decode", "decode_distance"]
 
 #: The v5.0 default anchors (w, h) in pixels at a 640 input, for P3/8, P4/16 and P5/32.
 ANCHORS = (((10, 13), (16, 30), (33, 23)),
@@ -50,20 +50,34 @@ class C3STR(C3):
             c, depth=2 * depth, num_heads=max(c // 32, 1), window_size=window_size))
 
 
-def decode(outputs: list[torch.Tensor], anchors: torch.Tensor, strides: tuple[int, ...]) -> torch.Tensor:
+def decode_distance(logits: torch.Tensor, max_distance: float) -> torch.Tensor:
+    """Distance logits to metres: ``max_distance * sigmoid(logits)`` (the extended prediction
+    vector of Fig. 3.10). The one parameterisation of the distance output: the distance loss
+    (Eq. 3.35) and :func:`decode` both call it. A bounded sigmoid keeps the gradient finite
+    for any logit, and its steepest point sits in the middle of the range."""
+    return max_distance * torch.sigmoid(logits)
+
+
+def decode(outputs: list[torch.Tensor], anchors: torch.Tensor, strides: tuple[int, ...],
+           num_distance: int = 0, max_distance: float = 100.0) -> torch.Tensor:
     """Raw head outputs to boxes, Eq. 3.8–3.11, for all levels at once.
 
     ``b_xy = (2 sigma(t_xy) - 0.5 + c_xy) * stride`` and ``b_wh = p_wh (2 sigma(t_wh))^2``,
     where ``c_xy`` is the cell's top-left corner and ``p_wh`` the anchor in pixels.
 
     Args:
-        outputs: per level ``[B, A, H, W, 5 + num_classes]`` logits (``YOLOv5.forward``).
+        outputs: per level ``[B, A, H, W, 5 + num_classes + num_distance]`` logits
+            (``YOLOv5.forward``).
         anchors: ``[L, A, 2]`` pixels.
         strides: per level.
+        num_distance: distance logits at the end of each vector (0: none, 1: class-agnostic,
+            ``num_classes``: class-aware).
+        max_distance: metres, the top of the distance range (:func:`decode_distance`).
 
     Returns:
-        ``[B, N, 5 + num_classes]``: ``cx, cy, w, h`` in input pixels, objectness and class
-        probabilities (sigmoids), ``N = sum_l A H_l W_l``.
+        ``[B, N, 5 + num_classes + num_distance]``: ``cx, cy, w, h`` in input pixels,
+        objectness and class probabilities (sigmoids), then the distances in metres,
+        ``N = sum_l A H_l W_l``.
     """
     decoded = []
     for y, anchor, stride in zip(outputs, anchors, strides):
@@ -71,40 +85,58 @@ def decode(outputs: list[torch.Tensor], anchors: torch.Tensor, strides: tuple[in
         gy, gx = torch.meshgrid(torch.arange(H, device=y.device), torch.arange(W, device=y.device),
                                 indexing="ij")
         grid = torch.stack([gx, gy], dim=-1).view(1, 1, H, W, 2).to(y.dtype)  # [1, 1, H, W, 2]
-        p = y.sigmoid()
+        p = y[..., :no - num_distance].sigmoid()
         xy = (p[..., :2] * 2 - 0.5 + grid) * stride  # Eq. 3.8–3.9
         wh = (p[..., 2:4] * 2) ** 2 * anchor.view(1, A, 1, 1, 2).to(y.dtype)  # Eq. 3.10–3.11
-        decoded.append(torch.cat([xy, wh, p[..., 4:]], dim=-1).view(B, A * H * W, no))  # [B, AHW, no]
+        dist = decode_distance(y[..., no - num_distance:], max_distance)  # [B, A, H, W, D] metres
+        decoded.append(torch.cat([xy, wh, p[..., 4:], dist], dim=-1).view(B, A * H * W, no))  # [B, AHW, no]
     return torch.cat(decoded, dim=1)  # [B, N, no]
 
 
 class Detect(nn.Module):
-    """One 1x1 convolution per level predicting ``A x (5 + num_classes)`` values per cell.
+    """One 1x1 convolution per level predicting ``A x (5 + num_classes + num_distance)``
+    values per cell: ``[tx, ty, tw, th, obj, cls_0..cls_{C-1}, dist_0..dist_{D-1}]``.
 
     Biases start as in the reference: objectness from 8 objects per 640x640 image spread
     over the level's cells, classes from a prior of 0.6 / (num_classes - 0.99).
+
+    With ``distance`` the vector is extended as Fig. 3.10 / Eq. 3.35: one distance logit per
+    anchor (``D = 1``, class-agnostic) or one per class (``D = num_classes``,
+    ``distance_per_class``). Their biases start at 0, i.e. ``max_distance / 2`` (50 m for
+    the default 100 m) for every anchor: the middle of the range, where the sigmoid of
+    :func:`decode_distance` is steepest, so near and far objects start with equal gradients.
     """
 
     def __init__(self, num_classes: int, channels: tuple[int, ...], anchors=ANCHORS,
-                 strides: tuple[int, ...] = STRIDES) -> None:
+                 strides: tuple[int, ...] = STRIDES, distance: bool = False,
+                 distance_per_class: bool = False, max_distance: float = 100.0) -> None:
         super().__init__()
         assert len(channels) == len(anchors) == len(strides), "one anchor set and stride per level"
-        self.num_classes, self.num_outputs = num_classes, 5 + num_classes
+        assert max_distance > 0, "max_distance must be positive (metres)"
+        self.num_classes = num_classes
+        self.num_distance = (num_classes if distance_per_class else 1) if distance else 0
+        self.max_distance = float(max_distance)
+        self.num_outputs = 5 + num_classes + self.num_distance
         self.num_anchors, self.strides = len(anchors[0]), tuple(strides)
         self.register_buffer("anchors", torch.tensor(anchors, dtype=torch.float32))  # [L, A, 2] pixels
         self.convs = nn.ModuleList(nn.Conv2d(c, self.num_anchors * self.num_outputs, 1) for c in channels)
-        with torch.no_grad():
-            for conv, stride in zip(self.convs, strides):
-                bias = conv.bias.view(self.num_anchors, self.num_outputs)
-                bias[:, 4] += math.log(8 / (640 / stride) ** 2)
-                bias[:, 5:] += math.log(0.6 / (num_classes - 0.99))
+        self.init_biases()
+
+    @torch.no_grad()
+    def init_biases(self) -> None:
+        """The priors above, added to each head convolution's default bias."""
+        for conv, stride in zip(self.convs, self.strides):
+            bias = conv.bias.view(self.num_anchors, self.num_outputs)
+            bias[:, 4] += math.log(8 / (640 / stride) ** 2)
+            bias[:, 5:5 + self.num_classes] += math.log(0.6 / (self.num_classes - 0.99))
+            bias[:, 5 + self.num_classes:] = 0.0  # distance max_distance / 2
 
     def forward(self, features: list[torch.Tensor]) -> list[torch.Tensor]:
         outputs = []
         for x, conv in zip(features, self.convs):
             B, _, H, W = x.shape
             y = conv(x).view(B, self.num_anchors, self.num_outputs, H, W)
-            outputs.append(y.permute(0, 1, 3, 4, 2).contiguous())  # [B, A, H, W, 5 + num_classes]
+            outputs.append(y.permute(0, 1, 3, 4, 2).contiguous())  # [B, A, H, W, 5 + C + D]
         return outputs
 
 
@@ -121,6 +153,8 @@ class YOLOv5Config:
             ``"backbone"`` after the last backbone layer, ``"c3"`` inside every backbone C3.
         transformer: the head's P5 C3 becomes :class:`C3STR`.
         window_size: of the Swin attention (8, a divisor of 640 / 32 = 20 ... padded).
+        distance, distance_per_class, max_distance: the distance output of chapter 4
+            (:class:`Detect`); off by default.
     """
 
     depth: float = 0.33
@@ -132,6 +166,9 @@ class YOLOv5Config:
     transformer: bool = False
     window_size: int = 8
     anchors: tuple = ANCHORS
+    distance: bool = False
+    distance_per_class: bool = False
+    max_distance: float = 100.0
 
     def __post_init__(self) -> None:
         assert self.attn_at in ("neck", "backbone", "c3"), f"attn_at {self.attn_at!r}"
@@ -179,7 +216,8 @@ class YOLOv5(nn.Module):
         self.cat_attn5 = cat_attn(2 * c4)
         self.out5 = (C3STR(2 * c4, c5, n(3), cfg.window_size) if cfg.transformer
                      else C3(2 * c4, c5, n(3), shortcut=False))
-        self.detect = Detect(cfg.num_classes, (c3, c4, c5), cfg.anchors, STRIDES)
+        self.detect = Detect(cfg.num_classes, (c3, c4, c5), cfg.anchors, STRIDES,
+                             cfg.distance, cfg.distance_per_class, cfg.max_distance)
         self.feature_info = [dict(channels=c, stride=s, module=m)
                              for c, s, m in zip((c3, c4, c5), STRIDES, ("out3", "out4", "out5"))]
 
@@ -203,8 +241,10 @@ class YOLOv5(nn.Module):
         return self.detect(self.forward_features(x))
 
     def decode(self, outputs: list[torch.Tensor]) -> torch.Tensor:
-        """``[B, N, 5 + num_classes]`` boxes ``cx, cy, w, h`` (pixels) and probabilities, Eq. 3.8–3.11."""
-        return decode(outputs, self.detect.anchors, self.detect.strides)
+        """``[B, N, 5 + C + D]`` boxes ``cx, cy, w, h`` (pixels), probabilities (Eq. 3.8–3.11)
+        and distances in metres."""
+        return decode(outputs, self.detect.anchors, self.detect.strides,
+                      self.detect.num_distance, self.detect.max_distance)
 
     def fuse(self) -> "YOLOv5":
         """Fold every ConvBNAct's BatchNorm into its convolution, in place, for inference."""

@@ -115,32 +115,50 @@ def batched_nms(boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor,
 
 
 def non_max_suppression(decoded: torch.Tensor, conf_threshold: float = 0.001, iou_threshold: float = 0.6,
-                        max_det: int = 300) -> list[dict[str, torch.Tensor]]:
+                        max_det: int = 300, num_classes: int | None = None) -> list[dict[str, torch.Tensor]]:
     """Detections per image from a detector's decoded output (YOLOv5's test settings).
 
     Args:
-        decoded: ``[B, N, 5 + num_classes]``: ``cx, cy, w, h``, objectness, class
-            probabilities (``YOLOv5.decode``).
+        decoded: ``[B, N, 5 + num_classes (+ D)]``: ``cx, cy, w, h``, objectness, class
+            probabilities, optionally distances in metres (``YOLOv5.decode``).
         conf_threshold: keep candidates with objectness × class probability above it.
         iou_threshold: class-wise NMS threshold.
         max_det: most detections kept per image.
+        num_classes: C. Needed only when ``decoded`` carries distances: the ``D`` columns
+            after ``5 + num_classes`` are then distances, ``D = 1`` (class-agnostic) or
+            ``D = num_classes`` (class-aware). Without it every column after the fifth is a
+            class probability, as before.
 
     Returns:
-        Per image a dict of ``boxes`` ``[D, 4]`` xyxy, ``scores`` ``[D]``, ``labels`` ``[D]``,
-        the format ``metrics.mean_average_precision`` reads.
+        Per image a dict of ``boxes`` ``[K, 4]`` xyxy, ``scores`` ``[K]``, ``labels`` ``[K]``,
+        the format ``metrics.mean_average_precision`` reads; with distance columns also
+        ``distances`` ``[K]`` metres, each kept box's own: the single column when
+        class-agnostic, the column of the box's label (its most probable class) when
+        class-aware.
 
     Raises:
-        ValueError: ``decoded`` holds NaN (a diverged model must not produce a silent mAP).
+        ValueError: ``decoded`` holds NaN (a diverged model must not produce a silent mAP),
+            or its distance columns are neither 1 nor ``num_classes``.
     """
     if decoded.ndim != 3 or decoded.shape[-1] < 6:
         raise ValueError(f"decoded must be [B, N, 5 + num_classes], got {tuple(decoded.shape)}")
     if torch.isnan(decoded).any():
         raise ValueError("the detector's output contains NaN")
+    C = decoded.shape[-1] - 5 if num_classes is None else num_classes
+    D = decoded.shape[-1] - 5 - C
+    if D not in (0, 1, C):
+        raise ValueError(f"decoded has {decoded.shape[-1]} columns: 5 + {C} classes leaves {D} "
+                         f"distance columns, expected 0, 1 or {C}")
     results = []
     for image in decoded.detach().float().cpu():
-        scores, labels = (image[:, 5:] * image[:, 4:5]).max(dim=1)
+        scores, labels = (image[:, 5:5 + C] * image[:, 4:5]).max(dim=1)
         keep = scores > conf_threshold
         boxes, scores, labels = cxcywh_to_xyxy(image[keep, :4]), scores[keep], labels[keep]
         kept = batched_nms(boxes, scores, labels, iou_threshold)[:max_det]
-        results.append(dict(boxes=boxes[kept], scores=scores[kept], labels=labels[kept]))
+        result = dict(boxes=boxes[kept], scores=scores[kept], labels=labels[kept])
+        if D:
+            distances = image[keep, 5 + C:][kept]  # [K, D]
+            column = result["labels"] if D > 1 else torch.zeros_like(result["labels"])
+            result["distances"] = distances.gather(1, column[:, None]).squeeze(1)  # [K]
+        results.append(result)
     return results
