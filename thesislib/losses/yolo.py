@@ -16,6 +16,25 @@ Per level ``l`` the loss is (Eq. 3.12–3.15)::
 with level weights ``w = (4.0, 1.0, 0.4)`` for P3, P4, P5 and the v5.0 gains
 ``g_box = 0.05 * 3/L``, ``g_obj = 1.0 * (S/640)^2 * 3/L``, ``g_cls = 0.5 * C/80 * 3/L``
 (L levels, S the image size, C classes), as the reference's ``train.py`` scales them.
+
+**Distance term** (§3.1.4, Eq. 3.35; the distance chapter). With ``[M, 7]`` targets whose last
+column is the distance ``d`` in metres, and a model whose prediction vector carries distance
+logits (``create(..., distance=True)``), each positive anchor also predicts
+``d' = max_distance * sigmoid(t_d)`` (``models.yolov5.decode_distance``) and::
+
+    dist_l = mean over positives of sum_k w_k ((d'_k - d) / max_distance)^2
+    loss  += B * omega * 3/L * sum_l dist_l                      (omega = cfg.distance = 100)
+
+Class-agnostic (one distance per anchor) ``w = 1``; class-aware (one per class) ``w_k`` is
+the predicted probability of class k at that anchor (Eq. 3.35's ``C_ijk``), detached, so
+the network cannot lower the term by lowering a class score; with one class ``w = 1``.
+The squared error is on ``d / max_distance``, not metres: with ``omega = 100`` a 10 m error
+on squared metres would add 10^4 to a loss whose other terms are of order 0.1–1, while on
+the normalised scale it adds 100 * 0.01 = 1 and a 3 m error 0.09, the size of the box and
+objectness terms (the chapter prints the terms at the start and end of training). Targets
+without a usable distance (NaN, <= 0 or beyond ``max_distance``; ``DetectionDataset``
+writes NaN) train box, objectness and class as usual and are left out of the distance term.
+``[M, 6]`` targets give exactly the loss above, with no distance term.
 """
 from __future__ import annotations
 
@@ -24,6 +43,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from thesislib.models.yolov5 import decode_distance
 from thesislib.ops.boxes import box_iou, check_boxes, cxcywh_to_xyxy, xyxy_to_cxcywh
 
 __all__ = ["LevelTargets", "YOLOLoss", "YOLOLossConfig", "build_targets"]
@@ -45,6 +65,7 @@ class YOLOLossConfig:
         image_size: S of the objectness gain; ``None`` takes the input's longer side.
         neighbours: also assign the two nearest neighbour cells (False: centre cell only).
         label_smoothing: class targets become ``1 - eps/2`` and ``eps/2``.
+        distance: the gain omega of the distance term (Eq. 3.35; the thesis: 100).
     """
 
     box: float = 0.05
@@ -57,6 +78,7 @@ class YOLOLossConfig:
     image_size: int | None = None
     neighbours: bool = True
     label_smoothing: float = 0.0
+    distance: float = 100.0
 
 
 @dataclass
@@ -132,27 +154,58 @@ class YOLOLoss:
         strides: per level (``model.detect.strides``).
         num_classes: C.
         cfg: the hyper-parameters.
+        num_distance: distance logits at the end of each prediction vector (0 none, 1
+            class-agnostic, C class-aware; ``model.detect.num_distance``).
+        max_distance: metres, the range of :func:`models.yolov5.decode_distance`.
     """
 
     def __init__(self, anchors: torch.Tensor, strides: tuple[int, ...], num_classes: int,
-                 cfg: YOLOLossConfig = YOLOLossConfig()) -> None:
+                 cfg: YOLOLossConfig = YOLOLossConfig(), num_distance: int = 0, max_distance: float = 100.0) -> None:
         assert len(cfg.balance) == len(strides) == len(anchors), "one balance weight and anchor set per level"
+        assert num_distance in (0, 1, num_classes), "num_distance must be 0, 1 or num_classes"
         self.anchors, self.strides, self.num_classes, self.cfg = anchors, tuple(strides), num_classes, cfg
+        self.num_distance, self.max_distance = num_distance, float(max_distance)
 
     @classmethod
     def for_model(cls, model, cfg: YOLOLossConfig = YOLOLossConfig()) -> "YOLOLoss":
-        """The loss matching a ``YOLOv5`` model's head."""
-        return cls(model.detect.anchors, model.detect.strides, model.detect.num_classes, cfg)
+        """The loss matching a YOLOv5 or YOLOv7 model's head (with its distance output, if any)."""
+        head = model.detect
+        return cls(head.anchors, head.strides, head.num_classes, cfg, getattr(head, "num_distance", 0),
+                   getattr(head, "max_distance", 100.0))
+
+    def _distance_term(self, p: torch.Tensor, target_distance: torch.Tensor) -> torch.Tensor:
+        """Eq. 3.35 at one level's positives: ``p`` ``[P, 5 + C + D]``, ``target_distance`` ``[P]`` metres."""
+        usable = torch.isfinite(target_distance) & (target_distance > 0) & (target_distance <= self.max_distance)
+        if not usable.any():
+            return p.new_zeros(())
+        p, d = p[usable], target_distance[usable].to(p.dtype)
+        C = self.num_classes
+        predicted = decode_distance(p[:, 5 + C:], self.max_distance)  # [P, D] metres
+        error = ((predicted - d[:, None]) / self.max_distance) ** 2  # [P, D]
+        if self.num_distance > 1:  # class-aware: weighted by the class probabilities, C_ijk
+            error = error * p[:, 5:5 + C].detach().sigmoid()
+        return error.sum(dim=1).mean()
 
     def __call__(self, outputs: list[torch.Tensor], targets: torch.Tensor
                  ) -> tuple[torch.Tensor, dict[str, float]]:
         """Args:
-            outputs: per level ``[B, A, H, W, 5 + C]`` logits.
-            targets: ``[M, 6]`` rows ``image_index, class, x1, y1, x2, y2`` in input pixels.
+            outputs: per level ``[B, A, H, W, 5 + C + D]`` logits.
+            targets: ``[M, 6]`` rows ``image_index, class, x1, y1, x2, y2`` in input pixels,
+                or ``[M, 7]`` with the distance in metres last (NaN: none).
+
+        Returns:
+            the loss and ``{"box", "obj", "cls"}`` (plus ``"distance"`` for a distance head).
         """
         cfg, L = self.cfg, len(outputs)
-        if targets.ndim != 2 or targets.shape[1] != 6:
-            raise ValueError(f"targets must be [M, 6] (image, class, x1, y1, x2, y2), got {tuple(targets.shape)}")
+        if targets.ndim != 2 or targets.shape[1] not in (6, 7):
+            raise ValueError("targets must be [M, 6] (image, class, x1, y1, x2, y2) or [M, 7] (... distance), "
+                             f"got {tuple(targets.shape)}")
+        if targets.shape[1] == 7 and not self.num_distance:
+            raise ValueError("targets carry distances but the model has no distance output "
+                             "(create it with distance=True)")
+        if outputs[0].shape[-1] != 5 + self.num_classes + self.num_distance:
+            raise ValueError(f"outputs have {outputs[0].shape[-1]} values per anchor, the loss expects "
+                             f"5 + {self.num_classes} classes + {self.num_distance} distances")
         check_boxes(targets[:, 2:6], "target boxes")
         if len(targets) and (targets[:, 1].min() < 0 or targets[:, 1].max() >= self.num_classes):
             raise ValueError(f"target classes must be in [0, {self.num_classes})")
@@ -161,11 +214,11 @@ class YOLOLoss:
         assigned = build_targets([o.shape[2:4] for o in outputs], targets, self.anchors, self.strides,
                                  cfg.anchor_t, cfg.neighbours)
         zero = outputs[0].new_zeros(())
-        lbox, lobj, lcls = zero, zero, zero
+        lbox, lobj, lcls, ldist = zero, zero, zero, zero
         for out, level, weight in zip(outputs, assigned, cfg.balance):
             tobj = torch.zeros_like(out[..., 4])  # [B, A, H, W]
             if len(level.image):
-                p = out[level.image, level.anchor, level.gy, level.gx]  # [P, 5 + C]
+                p = out[level.image, level.anchor, level.gy, level.gx]  # [P, 5 + C + D]
                 xy = p[:, :2].sigmoid() * 2 - 0.5  # Eq. 3.8–3.9, relative to the cell
                 wh = (p[:, 2:4].sigmoid() * 2) ** 2 * level.anchor_wh  # Eq. 3.10–3.11
                 iou = box_iou(cxcywh_to_xyxy(torch.cat([xy, wh], 1)), cxcywh_to_xyxy(level.box), cfg.iou_kind)
@@ -174,12 +227,18 @@ class YOLOLoss:
                     1 - cfg.iou_ratio + cfg.iou_ratio * iou.detach().clamp(0).to(tobj.dtype))
                 if self.num_classes > 1:
                     smooth = cfg.label_smoothing / 2
-                    tcls = torch.full_like(p[:, 5:], smooth)
+                    tcls = torch.full_like(p[:, 5:5 + self.num_classes], smooth)
                     tcls[torch.arange(len(p)), level.label] = 1 - smooth
-                    lcls = lcls + F.binary_cross_entropy_with_logits(p[:, 5:], tcls)
+                    lcls = lcls + F.binary_cross_entropy_with_logits(p[:, 5:5 + self.num_classes], tcls)
+                if self.num_distance and targets.shape[1] == 7:
+                    ldist = ldist + self._distance_term(p, targets[level.target, 6])
             lobj = lobj + weight * F.binary_cross_entropy_with_logits(out[..., 4], tobj)
         lbox = lbox * cfg.box * 3 / L
         lobj = lobj * cfg.obj * (size / 640) ** 2 * 3 / L
         lcls = lcls * cfg.cls * self.num_classes / 80 * 3 / L
         logs = {"box": float(lbox.detach()), "obj": float(lobj.detach()), "cls": float(lcls.detach())}
-        return (lbox + lobj + lcls) * B, logs
+        if not self.num_distance:
+            return (lbox + lobj + lcls) * B, logs
+        ldist = ldist * cfg.distance * 3 / L
+        logs["distance"] = float(ldist.detach())
+        return (lbox + lobj + lcls + ldist) * B, logs

@@ -51,14 +51,16 @@ def make_loss_fn(model, cfg: YOLOLossConfig = YOLOLossConfig(), amp: bool = Fals
 @torch.no_grad()
 def predict(model, images: torch.Tensor, conf_threshold: float = 0.001, iou_threshold: float = 0.6,
             max_det: int = 300) -> list[dict[str, torch.Tensor]]:
-    """Detections per image (``boxes`` xyxy, ``scores``, ``labels``) for ``[B, 3, H, W]`` images.
+    """Detections per image (``boxes`` xyxy, ``scores``, ``labels``, and ``distances`` in metres
+    when the head predicts them, chapter 4) for ``[B, 3, H, W]`` images.
 
     Defaults are YOLOv5's evaluation settings; for pictures use e.g. ``conf_threshold=0.25``.
     """
     was_training = model.training
     model.eval()
     try:
-        return non_max_suppression(model.decode(model(images)), conf_threshold, iou_threshold, max_det)
+        return non_max_suppression(model.decode(model(images)), conf_threshold, iou_threshold, max_det,
+                                   num_classes=model.detect.num_classes)
     finally:
         model.train(was_training)
 

@@ -1,0 +1,186 @@
+"""The Tables 4.9, 4.10 and 5.6 analogue: YOLOv7 variants with distances, several seeds, one budget.
+
+``python -m thesislib distance ablation --out results/distance_ablation.json`` trains each
+variant with the distance output on the same SynthRoad frames (exported as KITTI and read
+back) for the same number of steps per seed, then measures on held-out frames the distance
+RMSE overall and per 0–10 / 10–20 / > 20 m bin of the matched detections, the missed and false
+detections, mAP@0.5, and the pinhole baselines on the same detections. It writes one JSON
+file with the exact command, config, seeds, versions and machine. The thesis' numbers (2,800
+KITTI training frames, 5000 iterations, a GPU) sit beside ours in the notebook.
+"""
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from thesislib import utils
+from thesislib.checkpoint import atomic_write
+from thesislib.data.detection import DetectionDataset
+from thesislib.data.synthetic import SynthRoad
+from thesislib.engine import TrainConfig
+from thesislib.losses.yolo import YOLOLossConfig
+from thesislib.tasks.distance import evaluate_distance, fit_height_prior, train_distance
+
+__all__ = ["AblationConfig", "THESIS_TABLE_4_9", "THESIS_TABLE_5_6", "VARIANTS", "run_ablation", "summary_rows"]
+
+#: Table 4.9: model -> distance RMSE (m) on the thesis' KITTI split.
+THESIS_TABLE_4_9 = {"YOLOv5": 4.121, "YOLOv6": 4.483, "YOLOv7": 4.157, "YOLOv7-CBAM": 4.083,
+                    "YOLOv7-CBAM-Transformer": 3.701, "Swin Transformer": 4.776}
+#: Table 5.6 (Table 4.10 repeats its YOLOv7, -CBAM, -CBAM-Transformer rows): RMSE (m) for
+#: 0–10 m, 10–20 m, > 20 m and their average.
+THESIS_TABLE_5_6 = {"YOLOv7": (4.502, 4.357, 3.612, 4.157), "YOLOv7-SK": (4.790, 4.533, 4.574, 4.632),
+                    "YOLOv7-CBAM": (4.499, 3.667, 4.083, 4.083), "YOLOv7-GAM": (4.621, 3.695, 4.527, 4.281),
+                    "YOLOv7-CBAM-Transformer": (4.199, 3.021, 3.883, 3.872)}
+#: Registry suffix -> the thesis' row name.
+VARIANTS = {"": "YOLOv7", "-sk": "YOLOv7-SK", "-cbam": "YOLOv7-CBAM", "-gam": "YOLOv7-GAM",
+            "-cbam-tr": "YOLOv7-CBAM-Transformer"}
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    """One equal budget for all variants.
+
+    Attributes:
+        base: the registry name the suffixes extend (``yolov7-tiny`` fits a CPU; ``yolov7``
+            is the thesis' base).
+        width: channel multiple of every variant (``None``: as released).
+        variants: suffixes (keys of :data:`VARIANTS`).
+        seeds: one run per seed and variant (weights, data order and flips follow it).
+        steps, batch_size, optimizer, lr: training budget, the same for every run.
+        distance_gain: omega of Eq. 3.35.
+        image_size: ``(H, W)`` of the SynthRoad frames.
+        train_frames, val_frames: SynthRoad frames (held-out ones are other scenes).
+        conf_threshold: detections scored for distance (the operating point of the pictures).
+    """
+
+    base: str = "yolov7-tiny"
+    width: float | None = 0.125
+    variants: tuple[str, ...] = ("", "-cbam", "-cbam-tr")
+    seeds: tuple[int, ...] = (0, 1)
+    steps: int = 200
+    batch_size: int = 8
+    optimizer: str = "adam"
+    lr: float = 2e-3
+    distance_gain: float = 100.0
+    image_size: tuple[int, int] = (128, 416)
+    train_frames: int = 256
+    val_frames: int = 64
+    conf_threshold: float = 0.25
+
+
+def _datasets(cfg: AblationConfig, folder: Path) -> tuple[DetectionDataset, DetectionDataset, float]:
+    synth = SynthRoad(seed=0, size=cfg.image_size)
+    synth.export_kitti(folder / "train", cfg.train_frames)
+    synth.export_kitti(folder / "val", cfg.val_frames, start=10**6)  # scenes never trained on
+    # KITTI's "moderate" difficulty, as in the notebook (and the detection chapter).
+    moderate = dict(min_height=0.067 * cfg.image_size[0], max_occlusion=1, max_truncation=0.3, distance="z")
+    prior = fit_height_prior(DetectionDataset(folder / "train", cfg.image_size, **moderate))
+    return (DetectionDataset(folder / "train", cfg.image_size, flip=True, **moderate),
+            DetectionDataset(folder / "val", cfg.image_size, **moderate), prior)
+
+
+def _scores(report: dict) -> dict:
+    return dict(rmse=report["rmse"], mae=report["mae"], rel=report["rel"], count=report["count"],
+                rmse_bins=[b["rmse"] for b in report["per_bin"]], count_bins=[b["count"] for b in report["per_bin"]],
+                missed=report["missed"], false=report["false"])
+
+
+def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None = None,
+                 progress: bool = False, command: str | None = None) -> dict:
+    """Train and evaluate every variant for every seed; write the report to ``out`` (JSON).
+
+    Returns:
+        ``{"command", "config", "environment", "height_prior", "runs": [{variant, name,
+        seed, rmse, mae, rel, count, rmse_bins, count_bins, missed, false, map50, pinhole:
+        {height: {...}, ground: {...}}, ranging: {learnt, pinhole_height, pinhole_ground:
+        {rmse, rmse_bins, count}}, params, train_seconds, history}, ...]}``: the top-level
+        distance scores are the thesis' protocol (matched detections), ``ranging`` the
+        ranging at the ground-truth boxes (``tasks.distance`` module docstring).
+    """
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        train_set, val_set, prior = _datasets(cfg, Path(tmp))
+        for suffix in cfg.variants:
+            name = f"{cfg.base}{suffix}"
+            for seed in cfg.seeds:
+                train_cfg = TrainConfig(max_steps=cfg.steps, batch_size=cfg.batch_size, optimizer=cfg.optimizer,
+                                        lr=cfg.lr, betas=(0.937, 0.999), seed=seed, progress=progress,
+                                        log_every=max(cfg.steps // 10, 1))
+                start = time.perf_counter()
+                run = train_distance(name, train_set, train_cfg, YOLOLossConfig(distance=cfg.distance_gain),
+                                     **({} if cfg.width is None else {"width": cfg.width}))
+                seconds = time.perf_counter() - start
+                result = evaluate_distance(run.model, val_set, cfg.conf_threshold, height_prior=prior)
+                ranging = {k: dict(rmse=v["rmse"], rmse_bins=[b["rmse"] for b in v["per_bin"]], count=v["count"])
+                           for k, v in result.ranging.items()}
+                runs.append(dict(variant=suffix, name=name, seed=seed, **_scores(result.model),
+                                 map50=result.detection["map50"], ranging=ranging,
+                                 pinhole={k: _scores(v) for k, v in result.baselines.items()},
+                                 params=utils.count_parameters(run.model), train_seconds=seconds,
+                                 history=run.history))
+                if progress:
+                    print(f"{name} seed {seed}: RMSE at the true boxes {ranging['learnt']['rmse']:.3f} m "
+                          f"(pinhole {ranging['pinhole_height']['rmse']:.3f} m); on {result.model['count']} "
+                          f"matched detections {result.model['rmse']:.3f} m; mAP@0.5 {result.detection['map50']:.3f}",
+                          flush=True)
+    report = dict(command=command or f"run_ablation({cfg!r})", config=asdict(cfg),
+                  environment=utils.environment_info(), height_prior=prior, runs=runs)
+    if out is not None:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        text = json.dumps(_json_safe(report), indent=1, allow_nan=False)
+        atomic_write(out, lambda f: f.write(text.encode()))
+    return report
+
+
+def _json_safe(value):
+    """NaN (an empty bin, no match) as JSON null; the summary reads null back as NaN."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    values = np.array([math.nan if v is None else v for v in values], dtype=np.float64)
+    values = values[np.isfinite(values)]
+    if len(values) == 0:
+        return math.nan, math.nan
+    return float(values.mean()), float(values.std(ddof=1)) if len(values) > 1 else math.nan
+
+
+def summary_rows(report: dict) -> list[dict]:
+    """Per variant: mean and spread (sample std over seeds) of the ranging RMSE at the true
+    boxes, overall (``rmse``) and per bin, of the box-height baseline's on the same boxes
+    (``pinhole``), of the thesis-protocol RMSE on matched detections (``rmse_detected``, NaN
+    without matches) and of mAP@0.5; and the paired ranging-RMSE difference to the base model
+    of the same seed (the ablation delta)."""
+    runs = report["runs"]
+    baseline = {r["seed"]: r for r in runs if r["variant"] == ""}
+    rows = []
+    for suffix in dict.fromkeys(r["variant"] for r in runs):
+        mine = [r for r in runs if r["variant"] == suffix]
+        row = dict(variant=suffix, name=mine[0]["name"], thesis_name=VARIANTS.get(suffix, suffix), seeds=len(mine),
+                   params=mine[0]["params"])
+        learnt = [r["ranging"]["learnt"] for r in mine]
+        row["rmse"], row["rmse_std"] = _mean_std([r["rmse"] for r in learnt])
+        row["pinhole"], row["pinhole_std"] = _mean_std([r["ranging"]["pinhole_height"]["rmse"] for r in mine])
+        row["rmse_detected"], row["rmse_detected_std"] = _mean_std([r["rmse"] for r in mine])
+        row["map50"], row["map50_std"] = _mean_std([r["map50"] for r in mine])
+        row["count"] = float(np.mean([r["count"] for r in mine]))
+        bins = [_mean_std([r["rmse_bins"][b] for r in learnt]) for b in range(len(learnt[0]["rmse_bins"]))]
+        row["rmse_bins"], row["rmse_bins_std"] = [m for m, _ in bins], [s for _, s in bins]
+        deltas = [r["ranging"]["learnt"]["rmse"] - baseline[r["seed"]]["ranging"]["learnt"]["rmse"] for r in mine
+                  if r["seed"] in baseline]
+        row["delta_rmse"], row["delta_rmse_std"] = _mean_std(deltas)
+        rows.append(row)
+    return rows
