@@ -4,7 +4,10 @@
 Detections are synthetic boxes moving on straight lines with noise, so the numbers measure
 the association and the trackers, not a detector.
 
-    .venv/bin/python benchmarks/bench_tracking.py [--frames 100] [--siamrpn-width 0.25]
+    .venv/bin/python benchmarks/bench_tracking.py [--frames 30] [--siamrpn-width 0.25] [--crops 111 175]
+
+``--crops 127 255`` gives the paper's template and search sizes; the default is the tracking
+chapter's CPU version. ``--siamrpn-width 0`` times association alone.
 """
 import argparse
 import time
@@ -30,22 +33,24 @@ def moving_boxes(rng, n_frames, n_objects, image_size=(375, 1242)):
     return np.concatenate([top_left, top_left + size[None]], axis=2)
 
 
-def tracker_fps(n_objects, n_frames, siamrpn_width):
+def tracker_fps(n_objects, n_frames, siamrpn_width, crops=(111, 175)):
     rng = np.random.default_rng(0)
     boxes = moving_boxes(rng, n_frames, n_objects)
     images = rng.integers(0, 255, (n_frames, 375, 1242, 3), dtype=np.uint8)
     out = {}
     factories = {"association only": None}
     if siamrpn_width:
-        model = models.create("siamrpn-alexnet", width=siamrpn_width)
-        factories[f"+ SiamRPN (width {siamrpn_width})"] = lambda: SiamRPNTracker(model)
+        model = models.create("siamrpn-alexnet", width=siamrpn_width, template_size=crops[0],
+                              search_size=crops[1]).eval()
+        factories[f"+ SiamRPN (width {siamrpn_width}, {crops[0]}/{crops[1]})"] = lambda: SiamRPNTracker(model)
     for name, factory in factories.items():
         frames = iter(boxes)
         tracker = MultiTracker(lambda image: (next(frames) + rng.normal(0, 1, (n_objects, 4)), np.ones(n_objects)),
                                tracker_factory=factory)
         t0 = time.perf_counter()
-        for image in images:
-            tracker.update(image)
+        with torch.inference_mode():
+            for image in images:
+                tracker.update(image)
         out[name] = n_frames / (time.perf_counter() - t0)
     return out
 
@@ -78,13 +83,14 @@ def metric_seconds(n_frames=1000, n_objects=50):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=100)
+    parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--siamrpn-width", type=float, default=0.25)
+    parser.add_argument("--crops", type=int, nargs=2, default=[111, 175], metavar=("TEMPLATE", "SEARCH"))
     args = parser.parse_args()
     torch.set_num_threads(2)
     for n in (10, 50):
-        for name, fps in tracker_fps(n, args.frames, args.siamrpn_width).items():
-            print(f"MultiTracker, {n:2d} vehicles, {name:<26}: {fps:8.1f} frames/s")
+        for name, fps in tracker_fps(n, args.frames, args.siamrpn_width, tuple(args.crops)).items():
+            print(f"MultiTracker, {n:2d} vehicles, {name:<36}: {fps:8.1f} frames/s")
     t_ours, t_theirs, mota_ours, mota_theirs = metric_seconds()
     print(f"clear_mot, 1000 frames x 50 objects: {t_ours:.2f} s (MOTA {mota_ours:.6f}); "
           f"py-motmetrics (with its MOTA/MOTP/... summary): {t_theirs:.2f} s (MOTA {mota_theirs:.6f})")

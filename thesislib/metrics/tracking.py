@@ -37,7 +37,7 @@ from collections import defaultdict
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["clear_mot", "box_iou_xywh"]
+__all__ = ["clear_mot", "box_iou_xywh", "ope_curves"]
 
 _COLUMNS = ("frame", "id", "x", "y", "w", "h")
 _PANDAS_NAMES = {"frame": ("frame", "FrameId"), "id": ("id", "Id"), "x": ("x", "X"), "y": ("y", "Y"),
@@ -198,3 +198,33 @@ def _identity_metrics(gt_frames, hyp_frames, iou_threshold, num_gt, num_hyp) -> 
     rows, cols = linear_sum_assignment(-overlap) if overlap.size else ([], [])
     idtp = float(overlap[rows, cols].sum()) if len(rows) else 0.0
     return {"IDF1": 2 * idtp / (num_gt + num_hyp), "IDP": idtp / max(num_hyp, 1), "IDR": idtp / num_gt}
+
+
+def ope_curves(predicted, truth, max_error: float = 50.0, num_thresholds: int = 51) -> dict:
+    """One-pass evaluation of a single-object tracker (OTB, Wu et al. 2013; thesis Figs. 4.12–4.13).
+
+    Args:
+        predicted, truth: ``[T, 4]`` boxes x, y, w, h per frame (one or many tracks stacked).
+        max_error: the largest centre-error threshold of the precision curve, pixels.
+        num_thresholds: points on each curve.
+
+    Returns:
+        dict with ``error_thresholds`` and ``precision`` (fraction of frames whose centre
+        error is at most each threshold), ``overlap_thresholds`` (0 to 1) and ``success``
+        (fraction whose IoU exceeds each), ``precision_at_20`` (OTB's usual figure) and
+        ``success_auc`` (the mean of the success curve, OTB's area under it).
+
+    Raises:
+        ValueError: shapes differ or hold no frame.
+    """
+    predicted, truth = np.asarray(predicted, dtype=np.float64), np.asarray(truth, dtype=np.float64)
+    if predicted.shape != truth.shape or predicted.ndim != 2 or predicted.shape[1] != 4 or len(predicted) == 0:
+        raise ValueError(f"need two [T, 4] boxes with T > 0, got {predicted.shape} and {truth.shape}")
+    error = np.linalg.norm((predicted[:, :2] + predicted[:, 2:] / 2) - (truth[:, :2] + truth[:, 2:] / 2), axis=1)
+    overlap = np.array([box_iou_xywh(p[None], t[None])[0, 0] for p, t in zip(predicted, truth)])
+    error_thresholds = np.linspace(0, max_error, num_thresholds)
+    overlap_thresholds = np.linspace(0, 1, num_thresholds)
+    precision = (error[None] <= error_thresholds[:, None]).mean(axis=1)
+    success = (overlap[None] > overlap_thresholds[:, None]).mean(axis=1)
+    return {"error_thresholds": error_thresholds, "precision": precision, "overlap_thresholds": overlap_thresholds,
+            "success": success, "precision_at_20": float((error <= 20).mean()), "success_auc": float(success.mean())}

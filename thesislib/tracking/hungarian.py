@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["hungarian"]
+__all__ = ["hungarian", "format_step"]
 
 Trace = Callable[[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 
@@ -88,6 +88,18 @@ def _shift_by_smallest_uncovered(cost, row_covered, col_covered) -> None:
     smallest = cost[~row_covered][:, ~col_covered].min()
     cost[~row_covered] -= smallest
     cost[:, col_covered] += smallest
+
+
+def format_step(step: str, cost: np.ndarray, starred: np.ndarray, row_covered: np.ndarray,
+                col_covered: np.ndarray) -> str:
+    """One ``trace`` call as text: the working matrix with starred zeros marked ``*`` and
+    covered rows and columns marked ``x`` in the margins (pass it as ``trace`` via
+    ``lambda *state: print(format_step(*state))``)."""
+    lines = [step, ("    " + "".join(f"{'x' if c else '':>6} " for c in col_covered)).rstrip()]
+    for r, row in enumerate(cost):
+        cells = "".join(f"{v:6.1f}{'*' if starred[r, c] else ' '}" for c, v in enumerate(row))
+        lines.append(f"  {'x' if row_covered[r] else ' '} {cells}")
+    return "\n".join(lines)
 
 
 def hungarian(cost, trace: Trace | None = None) -> tuple[np.ndarray, np.ndarray]:

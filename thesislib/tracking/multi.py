@@ -4,15 +4,18 @@ Hungarian association (thesis §3.1.3, Fig. 3.7).
 Each frame the thesis' loop
 
 1. detects every vehicle (YOLOv5-CBAM-Transformer in the thesis; any callable here);
-2. moves every track to its predicted box: the SiamRPN tracker's output when a tracker is
-   given, else the last box shifted by the track's last velocity (association alone);
-3. builds the cost matrix ``1 − IoU`` between predictions and detections, gates pairs below
+2. predicts every track's box: the last box shifted by the track's last velocity (per frame
+   since it was last detected) and, when a tracker is given, the SiamRPN tracker's output;
+3. builds the cost matrix ``1 − IoU`` between predictions and detections (the larger IoU of
+   the two predictions, so a drifting Siamese box never loses a match that the motion
+   prediction makes), gates pairs below
    ``iou_threshold`` with a cost no assignment takes, and solves it with the Hungarian
    algorithm;
 4. updates matched tracks with their detection, starts a track for every unmatched
    detection, and ends tracks that went ``max_age`` frames without a detection. An unmatched
-   track keeps the Siamese prediction as its box while the tracker's score stays above
-   ``keep_score`` — what SiamRPN adds over association alone.
+   track is reported at its Siamese prediction while the tracker's score stays above
+   ``keep_score``, the box agrees with the motion prediction and lies in the image — what
+   SiamRPN adds over association alone, which reports a track only when it is detected.
 """
 from __future__ import annotations
 
@@ -47,7 +50,9 @@ class MultiTracker:
     """Detect, predict, associate, and manage track births and deaths.
 
     Args:
-        detector: ``detector(image) -> (boxes [N, 4] x1, y1, x2, y2, scores [N])``.
+        detector: ``detector(image) -> (boxes [N, 4] x1, y1, x2, y2, scores [N])``. A box
+            with x2 < x1 or y2 < y1, a NaN, or a count mismatch raises ``ValueError``; boxes of
+            zero area are ignored, as are frames with no detection (tracks age).
         tracker_factory: ``tracker_factory() -> tracker`` with ``init(image, box_xywh)`` and
             ``track(image) -> (box_xywh, score)`` (a :class:`SiamRPNTracker`), or None for
             association alone with a constant-velocity prediction.
@@ -56,27 +61,33 @@ class MultiTracker:
         min_hits: detections a track needs before it is reported (1: report at once).
         score_threshold: detections below this score are ignored.
         keep_score: an unmatched track is reported at its Siamese prediction while the
-            tracker's score is at least this.
+            tracker's score is at least this, ...
+        agree_iou: ... the Siamese box overlaps the motion prediction by at least this, and
+            its centre lies in the image (a drifting or departed target is not reported).
     """
 
     def __init__(self, detector: Detector, tracker_factory: Callable[[], object] | None = None,
                  iou_threshold: float = 0.3, max_age: int = 3, min_hits: int = 1,
-                 score_threshold: float = 0.3, keep_score: float = 0.9):
+                 score_threshold: float = 0.3, keep_score: float = 0.9, agree_iou: float = 0.3):
         if not 0 <= iou_threshold <= 1:
             raise ValueError(f"iou_threshold must lie in [0, 1], got {iou_threshold}")
         if max_age < 0 or min_hits < 1:
             raise ValueError(f"need max_age >= 0 and min_hits >= 1, got {max_age}, {min_hits}")
         self.detector, self.tracker_factory = detector, tracker_factory
         self.iou_threshold, self.max_age, self.min_hits = iou_threshold, max_age, min_hits
-        self.score_threshold, self.keep_score = score_threshold, keep_score
+        self.score_threshold, self.keep_score, self.agree_iou = score_threshold, keep_score, agree_iou
         self.tracks: list[Track] = []
         self._next_id = 1
 
-    def _predict(self, track: Track, image: np.ndarray) -> tuple[np.ndarray, float]:
+    def _predict(self, track: Track, image: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(motion box, Siamese box, Siamese score)``: the last box moved on at the last
+        velocity for every frame since it was seen, and the tracker's box (the motion box
+        and 0 without a tracker)."""
+        motion = track.box + np.r_[track.velocity * (track.misses + 1), 0, 0]
         if track.tracker is not None:
             box, score = track.tracker.track(image)
-            return np.asarray(box, dtype=np.float64), score
-        return track.box + np.r_[track.velocity, 0, 0], 0.0
+            return motion, np.asarray(box, dtype=np.float64), score
+        return motion, motion, 0.0
 
     def _start(self, image: np.ndarray, box: np.ndarray) -> None:
         tracker = None
@@ -90,17 +101,28 @@ class MultiTracker:
         """Process one frame; returns the reported tracks ``[M, 5]``: id, x, y, w, h."""
         boxes, scores = self.detector(image)
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-        keep = np.asarray(scores).reshape(-1) >= self.score_threshold
+        scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+        if len(scores) != len(boxes):
+            raise ValueError(f"detector returned {len(boxes)} boxes but {len(scores)} scores")
+        if not np.isfinite(boxes).all():
+            raise ValueError("detector returned NaN or infinite box coordinates")
+        if ((boxes[:, 2] < boxes[:, 0]) | (boxes[:, 3] < boxes[:, 1])).any():
+            raise ValueError("detector returned a box with x2 < x1 or y2 < y1 (boxes are x1, y1, x2, y2)")
+        # boxes with no area cannot overlap anything and would start tracks that never match
+        keep = (scores >= self.score_threshold) & (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
         detections = np.c_[boxes[keep, :2], boxes[keep, 2:] - boxes[keep, :2]]  # [N, 4] x, y, w, h
         predictions = [self._predict(t, image) for t in self.tracks]
         cost = np.ones((len(self.tracks), len(detections)))
         if predictions and len(detections):
-            iou = box_iou_xywh(np.stack([p[0] for p in predictions]), detections)
+            # a detection may match either prediction: the Siamese box where the target moved
+            # unlike before, the motion box where the Siamese one drifted
+            iou = np.maximum(box_iou_xywh(np.stack([p[0] for p in predictions]), detections),
+                             box_iou_xywh(np.stack([p[1] for p in predictions]), detections))
             cost = np.where(iou >= self.iou_threshold, 1.0 - iou, _GATED)
         rows, cols = hungarian(cost) if cost.size else (np.zeros(0, int), np.zeros(0, int))
         matched = {(r, c) for r, c in zip(rows, cols) if cost[r, c] < _GATED}
         matched_tracks, matched_detections = {r for r, _ in matched}, {c for _, c in matched}
-        reported = []
+        kept = []  # (track, Siamese box) of unmatched tracks still reported
         for r, c in matched:
             track, box = self.tracks[r], detections[c]
             track.velocity = (box[:2] + box[2:] / 2) - (track.box[:2] + track.box[2:] / 2)
@@ -110,19 +132,28 @@ class MultiTracker:
         for r, track in enumerate(self.tracks):
             if r in matched_tracks:
                 continue
+            motion, box, score = predictions[r]
             track.misses += 1
-            box, score = predictions[r]
-            if track.tracker is not None and score >= self.keep_score:
-                track.box = box
-                reported.append(track)
+            if track.tracker is not None and score >= self.keep_score and self._plausible(box, motion, image):
+                kept.append((track, box))  # track.box stays the last detection, the motion anchor
         self.tracks = [t for t in self.tracks if t.misses <= self.max_age]
-        reported = [t for t in self.tracks if t.misses == 0 and t.hits >= self.min_hits] + \
-                   [t for t in reported if t in self.tracks]
+        reported = [(t, t.box) for t in self.tracks if t.misses == 0 and t.hits >= self.min_hits]
+        reported += [(t, box) for t, box in kept if t in self.tracks and t.hits >= self.min_hits]
         for c in sorted(set(range(len(detections))) - matched_detections):
             self._start(image, detections[c])
             if self.min_hits == 1:
-                reported.append(self.tracks[-1])
-        return np.array([[t.track_id, *t.box] for t in reported]).reshape(-1, 5)
+                reported.append((self.tracks[-1], self.tracks[-1].box))
+        return np.array([[t.track_id, *box] for t, box in reported]).reshape(-1, 5)
+
+    def _plausible(self, box: np.ndarray, motion: np.ndarray, image) -> bool:
+        """A Siamese box worth reporting: it agrees with the motion prediction and its
+        centre is inside the image."""
+        if box_iou_xywh(box[None], motion[None])[0, 0] < self.agree_iou:
+            return False
+        if image is None:
+            return True
+        cx, cy = box[:2] + box[2:] / 2
+        return 0 <= cx < image.shape[1] and 0 <= cy < image.shape[0]
 
     def run(self, images) -> np.ndarray:
         """Track through ``images``; returns MOTChallenge rows ``frame (1-based), id, x, y, w, h``."""

@@ -71,6 +71,10 @@ class SiamRPNTracker:
         self.window = np.tile(hanning.ravel(), k)  # [k*S*S], the anchors' order
         self.kernels = None
         self.state: TrackState | None = None
+        # the last frame's crops and maps ``[S, S]`` (max over the k anchors), for pictures
+        self.template_crop: np.ndarray | None = None
+        self.last_search_crop: np.ndarray | None = None
+        self.last_raw_score_map: np.ndarray | None = None
         self.last_score_map: np.ndarray | None = None
 
     @torch.inference_mode()
@@ -82,7 +86,9 @@ class SiamRPNTracker:
         self.state = TrackState(np.array([x + w / 2, y + h / 2]), np.array([w, h]))
         self.fill = image.reshape(-1, 3).mean(axis=0)
         side = context_size(w, h, self.context)
-        crop = crop_square(image, self.state.center, side, self.config.template_size, self.fill)
+        # boxes are in corner coordinates (pixel i spans [i, i + 1]); crops take pixel centres
+        crop = crop_square(image, self.state.center - 0.5, side, self.config.template_size, self.fill)
+        self.template_crop = crop
         self.kernels = self.model.embed_template(_to_tensor(crop))
 
     def _change_penalty(self, boxes: np.ndarray, scale: float) -> np.ndarray:
@@ -107,13 +113,15 @@ class SiamRPNTracker:
         w, h = self.state.size
         scale = self.config.template_size / context_size(w, h, self.context)
         search_side = self.config.search_size / scale
-        crop = crop_square(image, self.state.center, search_side, self.config.search_size, self.fill)
+        crop = crop_square(image, self.state.center - 0.5, search_side, self.config.search_size, self.fill)
         cls, loc = self.model.forward_search(self.kernels, _to_tensor(crop))
         k = self.config.num_anchors
         score = torch.softmax(cls.reshape(2, k, -1), dim=0)[1].reshape(-1).numpy()  # [k*S*S]
         boxes = decode_deltas(loc.reshape(4, -1).numpy().astype(np.float64), self.anchors)  # [4, k*S*S]
         penalty = self._change_penalty(boxes, scale)
         penalised = penalty * score
+        self.last_search_crop = crop
+        self.last_raw_score_map = score.reshape(k, self.config.score_size, -1).max(axis=0)
         self.last_score_map = penalised.reshape(k, self.config.score_size, -1).max(axis=0)
         chosen = penalised * (1 - self.window_influence) + self.window * self.window_influence
         best = int(np.argmax(chosen))

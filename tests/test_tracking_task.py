@@ -1,0 +1,245 @@
+"""Tracking glue (``thesislib.tasks.tracking``): SiamRPN pairs and training, detectors, ground
+truth tables, evaluation over sequences (checked against py-motmetrics), OPE curves, the CLI."""
+import dataclasses
+import shutil
+from types import SimpleNamespace
+
+import motmetrics as mm
+import numpy as np
+import pytest
+import torch
+
+from thesislib import cli, models
+from thesislib.data import SynthRoad, mot, sample_path
+from thesislib.metrics import clear_mot, ope_curves
+from thesislib.metrics.tracking import box_iou_xywh
+from thesislib.models.siamrpn import SiamRPNConfig
+from thesislib.tasks import tracking as task
+
+SMALL = dict(width=0.0625, template_size=111, search_size=175)
+
+
+def _square_drive(n_frames=6, size=(120, 200)):
+    """Frames with one bright 16 x 12 rectangle moving 3 px right and 1 px down per frame."""
+    frames = []
+    for t in range(n_frames):
+        image = np.full((*size, 3), 40, dtype=np.uint8)
+        x1, y1 = 60 + 3 * t, 50 + t
+        image[y1:y1 + 12, x1:x1 + 16] = 250
+        frames.append(SimpleNamespace(image=image, boxes=np.array([[x1, y1, x1 + 16, y1 + 12]], dtype=np.float32),
+                                      track_ids=np.array([7]), occlusion=np.zeros(1), truncation=np.zeros(1)))
+    return frames
+
+
+def test_pairs_put_the_later_box_where_the_crop_shows_it():
+    cfg = SiamRPNConfig(**SMALL)
+    pairs = task.SiamPairDataset([_square_drive()], cfg, num_pairs=8, max_gap=2, shift=10, scale=0.1)
+    for i in range(8):
+        item = pairs[i]
+        assert item["z"].shape == (3, 111, 111) and item["x"].shape == (3, 175, 175)
+        bright = item["x"][0].numpy() > 150
+        ys, xs = np.nonzero(bright)
+        x1, y1, x2, y2 = item["box"].tolist()
+        # the rectangle's pixels span the returned box, measured from the middle pixel's centre
+        # (87 of 0..174; its left edge is 86.5), to a pixel of resampling
+        assert abs(xs.min() - (x1 + 0.5)) <= 1 and abs(xs.max() + 1 - (x2 + 0.5)) <= 1
+        assert abs(ys.min() - (y1 + 0.5)) <= 1 and abs(ys.max() + 1 - (y2 + 0.5)) <= 1
+        assert (item["label"] == 1).sum() > 0 and (item["label"] >= 0).sum() == 64
+    again = task.SiamPairDataset([_square_drive()], cfg, num_pairs=8, max_gap=2, shift=10, scale=0.1)
+    assert torch.equal(pairs[3]["x"], again[3]["x"]), "pair i is seeded by (seed, i)"
+
+
+def test_train_siamrpn_runs_on_the_trainer_and_checks_the_config():
+    cfg = SiamRPNConfig(**SMALL)
+    pairs = task.SiamPairDataset([_square_drive(8)], cfg, num_pairs=8)
+    config = dataclasses.replace(task.THESIS_TRAIN, max_steps=3, batch_size=4, lr=1e-3, log_every=1, progress=False)
+    run = task.train_siamrpn(pairs, config, **SMALL)
+    losses = [h["loss"] for h in run.history if "loss" in h]
+    assert len(losses) == 3 and all(np.isfinite(losses)) and not run.model.training
+    with pytest.raises(ValueError, match="pairs were cut for"):
+        task.train_siamrpn(pairs, config, width=0.0625)
+
+
+def test_noisy_detections_without_noise_are_the_ground_truth():
+    boxes = [np.array([[10, 10, 30, 40], [50, 20, 70, 30]], dtype=float), np.zeros((0, 4))]
+    clean = task.noisy_detections(boxes, (100, 200), drop=0, jitter=0, false_alarms=0)
+    np.testing.assert_array_equal(clean[0][0], boxes[0])
+    assert clean[1][0].shape == (0, 4) and (clean[0][1] == 0.9).all()
+    gone = task.noisy_detections(boxes, (100, 200), drop=1.0, jitter=0, false_alarms=0)
+    assert all(len(b) == 0 for b, _ in gone)
+    many = task.noisy_detections([np.zeros((0, 4))] * 200, (100, 200), false_alarms=2.0)
+    counts = [len(b) for b, _ in many]
+    assert 1.7 < np.mean(counts) < 2.3
+    alarms = np.concatenate([b for b, _ in many])
+    assert (alarms[:, :2] >= 0).all() and (alarms[:, 2] <= 200).all() and (alarms[:, 3] <= 100).all()
+    assert (alarms[:, 2:] > alarms[:, :2]).all()
+    jittered = task.noisy_detections(boxes, (100, 200), drop=0, jitter=0.05, false_alarms=0, seed=3)
+    again = task.noisy_detections(boxes, (100, 200), drop=0, jitter=0.05, false_alarms=0, seed=3)
+    np.testing.assert_array_equal(jittered[0][0], again[0][0])
+    assert 0 < np.abs(jittered[0][0] - boxes[0]).max() < 5
+
+
+def test_replay_detector_and_model_detector():
+    replay = task.ReplayDetector([(np.ones((1, 4)), np.ones(1))])
+    assert replay(None)[0].shape == (1, 4)
+    with pytest.raises(IndexError, match="holds 1 frames"):
+        replay(None)
+    torch.manual_seed(0)
+    model = models.create("yolov5n", num_classes=1, width=0.125).eval()
+    detector = task.ModelDetector(model, (64, 128), conf_threshold=0.0)
+    image = np.random.default_rng(0).integers(0, 255, (32, 64, 3), dtype=np.uint8)  # letterboxed x2
+    boxes, scores = detector(image)
+    assert boxes.shape[1] == 4 and len(boxes) == len(scores) > 0
+    from thesislib.data.detection import letterbox
+    from thesislib.tasks.detection import predict
+    boxed, _, scale = letterbox(image, np.zeros((0, 4)), (64, 128))
+    direct = predict(model, torch.from_numpy(boxed).permute(2, 0, 1).float()[None] / 255, 0.0, 0.5)[0]
+    assert scale == 2 and (direct["boxes"].numpy() / 2 > 64).any(), "the untrained model has boxes past the image"
+    np.testing.assert_allclose(boxes, np.clip(direct["boxes"].numpy() / 2, 0, [64, 32, 64, 32]), rtol=1e-6)
+
+
+def test_frames_to_mot_splits_small_vehicles():
+    drive = SynthRoad(seed=4, size=(128, 416)).sequence(5)
+    gt, ignored = task.frames_to_mot(drive, min_height=20)
+    assert len(gt) + len(ignored) == sum(len(f.boxes) for f in drive)
+    assert (gt[:, 5] >= 20).all() and (ignored[:, 5] < 20).all() if len(ignored) else True
+    assert set(gt[:, 0]) <= set(range(1, 6))
+
+
+def test_ignored_boxes_are_neither_misses_nor_false_positives():
+    gt = np.array([[1, 1, 0, 0, 20, 20], [2, 1, 1, 0, 20, 20]], dtype=float)
+    ignored = np.array([[1, 5, 100, 100, 8, 8], [2, 5, 101, 100, 8, 8]], dtype=float)
+    hyp = np.array([[1, 1, 0, 0, 20, 20], [2, 1, 1, 0, 20, 20], [1, 9, 100, 100, 8, 8], [2, 9, 101, 100, 8, 8],
+                    [2, 10, 300, 300, 8, 8]], dtype=float)
+    result = task.evaluate_tracking([gt], [hyp], [ignored])
+    assert result["FP"] == 1 and result["FN"] == 0 and result["num_objects"] == 2  # only the box on nothing
+    assert task.evaluate_tracking([gt], [hyp])["FP"] == 3
+
+
+def test_evaluation_over_sequences_matches_motmetrics_overall():
+    rng = np.random.default_rng(0)
+    gts, hyps, accumulators = [], [], []
+    for s in range(3):
+        n = 20
+        gt = np.array([[f, k, 10 + 40 * k + 2 * f, 30, 30, 30] for f in range(1, n + 1) for k in range(1, 4)], float)
+        hyp = gt.copy()
+        hyp[:, 2:4] += rng.normal(0, 4, (len(gt), 2))
+        hyp[:, 1] += 10 * (hyp[:, 0] > n // 2) * (hyp[:, 1] == 2)  # an id switch half-way
+        hyp = hyp[rng.random(len(hyp)) > 0.15]
+        gts.append(gt), hyps.append(hyp)
+        acc = mm.MOTAccumulator()
+        for f in range(1, n + 1):
+            a, b = gt[gt[:, 0] == f], hyp[hyp[:, 0] == f]
+            dist = 1 - box_iou_xywh(a[:, 2:6], b[:, 2:6])
+            acc.update(a[:, 1], b[:, 1], np.where(dist > 0.5, np.nan, dist), frameid=f)
+        accumulators.append(acc)
+    summary = mm.metrics.create().compute_many(accumulators, metrics=["mota", "num_false_positives", "num_misses",
+                                                                       "num_switches"], generate_overall=True)
+    overall = summary.loc["OVERALL"]
+    ours = task.evaluate_tracking(gts, hyps)
+    assert ours["IDSW"] == overall["num_switches"] > 0
+    assert ours["FP"] == overall["num_false_positives"] and ours["FN"] == overall["num_misses"]
+    assert ours["MOTA"] == pytest.approx(overall["mota"], abs=1e-9)
+    with pytest.raises(ValueError, match="as many hypotheses"):
+        task.evaluate_tracking(gts, hyps[:2])
+
+
+def test_ope_curves_by_hand():
+    truth = np.array([[0, 0, 10, 10], [20, 0, 10, 10]], dtype=float)
+    shifted = truth + np.array([3, 4, 0, 0])  # centre error 5 px; IoU 7*6 / (200 - 42)
+    curves = ope_curves(shifted, truth, max_error=10, num_thresholds=11)
+    assert curves["precision"].tolist() == [0] * 5 + [1] * 6
+    iou = 42 / 158
+    assert curves["success"].tolist() == [1.0 if t < iou else 0.0 for t in np.linspace(0, 1, 11)]
+    assert curves["precision_at_20"] == 1.0 and curves["success_auc"] == pytest.approx(np.mean(curves["success"]))
+    perfect = ope_curves(truth, truth)
+    assert perfect["success"][-1] == 0.0 and perfect["success"][-2] == 1.0  # IoU 1 is not > 1
+
+
+def test_follow_single_with_an_oracle():
+    frames = _square_drive(5)
+
+    class Oracle:
+        def init(self, image, box):
+            self.t = 0
+
+        def track(self, image):
+            self.t += 1
+            return frames[self.t].boxes[0] - np.r_[0, 0, frames[self.t].boxes[0][:2]], 1.0
+
+    predicted, truth = task.follow_single(Oracle, frames, 7)
+    assert predicted.shape == truth.shape == (4, 4)
+    np.testing.assert_allclose(predicted, truth)
+    np.testing.assert_allclose(truth[:, 2:], [[16, 12]] * 4)
+
+
+def test_multitracker_with_siamrpn_keeps_ids_on_clean_detections():
+    frames = _square_drive(6)
+    detections = task.noisy_detections([f.boxes for f in frames], (120, 200), drop=0, jitter=0, false_alarms=0)
+    torch.manual_seed(0)
+    siam = models.create("siamrpn-alexnet", **SMALL).eval()
+    tracker = task.make_multitracker(task.ReplayDetector(detections), siam, iou_threshold=0.3)
+    rows = tracker.run([f.image for f in frames])
+    gt, _ = task.frames_to_mot(frames)
+    result = clear_mot(gt, rows)
+    assert result["MOTA"] == 1.0 and len(np.unique(rows[:, 1])) == 1
+
+
+def test_cli_run_and_eval_on_kitti_labels(tmp_path, capsys):
+    data = tmp_path / "kitti"
+    for folder in ("label_02", "image_02"):
+        (data / "training" / folder).mkdir(parents=True)
+    shutil.copy(sample_path("kitti_tracking", "training", "label_02", "0012.txt"), data / "training" / "label_02")
+    out = tmp_path / "results"
+    assert cli.main(["track", "run", "--data", str(data), "--from-gt", "0", "0", "0", "--out", str(out)]) == 0
+    rows = mot.read_mot(out / "0012.txt")
+    assert rows[:, 0].min() == 1 and rows.shape[1] == 10
+    capsys.readouterr()
+    assert cli.main(["track", "eval", "--data", str(data), "--results", str(out)]) == 0
+    report = capsys.readouterr().out
+    import json
+    table = json.loads(report)
+    assert table["0012"]["MOTA"] > 0.97 and table["0012"]["FN"] == 0 and table["0012"]["FP"] == 0
+
+
+def test_cli_eval_reproduces_the_published_tud_values(tmp_path, capsys):
+    results = tmp_path / "results"
+    results.mkdir()
+    for name in ("TUD-Campus", "TUD-Stadtmitte"):
+        (tmp_path / "mot" / name / "gt").mkdir(parents=True)
+        shutil.copy(sample_path("mot_motmetrics", name, "gt.txt"), tmp_path / "mot" / name / "gt" / "gt.txt")
+        shutil.copy(sample_path("mot_motmetrics", name, "test.txt"), results / f"{name}.txt")
+    assert cli.main(["track", "eval", "--data", str(tmp_path / "mot"), "--results", str(results)]) == 0
+    import json
+    table = json.loads(capsys.readouterr().out)
+    assert round(table["TUD-Campus"]["MOTA"], 6) == 0.526462 and table["TUD-Campus"]["IDSW"] == 7
+    assert round(table["OVERALL"]["MOTA"], 6) == 0.555116 and table["OVERALL"]["FN"] == 602
+    with pytest.raises(FileNotFoundError, match="MOTChallenge"):
+        cli.main(["track", "eval", "--data", str(tmp_path / "results")])
+
+
+def test_cli_runs_the_detector_and_siamrpn_on_a_motchallenge_folder(tmp_path, capsys):
+    """The full-scale path: checkpoints from the Trainer, images from a MOTChallenge folder."""
+    SynthRoad(seed=2, size=(64, 192)).export_mot(tmp_path / "mot", 4, name="Synth-01")
+    frames = SynthRoad(seed=2, size=(64, 192)).sequence(4)
+    pairs = task.SiamPairDataset([frames], SiamRPNConfig(**SMALL), num_pairs=2, min_size=4)
+    config = dataclasses.replace(task.THESIS_TRAIN, max_steps=1, batch_size=2, progress=False,
+                                 checkpoint_dir=str(tmp_path / "siam"))
+    task.train_siamrpn(pairs, config, **SMALL)
+    from thesislib.data.detection import DetectionDataset
+    from thesislib.tasks.detection import train_detector
+    SynthRoad(seed=3, size=(64, 192)).export_kitti(tmp_path / "kitti", 2)
+    train_detector("yolov5n", DetectionDataset(tmp_path / "kitti", (64, 192)),
+                   dataclasses.replace(config, checkpoint_dir=str(tmp_path / "det")), width=0.125)
+    siam_ckpt, det_ckpt = (sorted((tmp_path / d).glob("ckpt-*.pt"))[-1] for d in ("siam", "det"))
+    out = tmp_path / "out"
+    assert cli.main(["track", "run", "--data", str(tmp_path / "mot"), "--from-gt", "0", "0", "0",
+                     "--siamrpn", str(siam_ckpt), "--out", str(out / "siam")]) == 0
+    assert cli.main(["track", "run", "--data", str(tmp_path / "mot"), "--detector", str(det_ckpt),
+                     "--size", "64", "192", "--score-threshold", "0.0", "--out", str(out / "det")]) == 0
+    capsys.readouterr()
+    assert cli.main(["track", "eval", "--data", str(tmp_path / "mot"), "--results", str(out / "siam")]) == 0
+    import json
+    table = json.loads(capsys.readouterr().out)
+    assert table["Synth-01"]["FN"] == 0 and table["Synth-01"]["MOTA"] > 0.9  # clean detections, min height 25 px
+    assert mot.read_mot(out / "det" / "Synth-01.txt").shape[1] == 10

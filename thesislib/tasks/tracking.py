@@ -1,0 +1,346 @@
+"""Multi-vehicle tracking glue (thesis §3.1.3, §4.2.3): SiamRPN training pairs, detectors,
+MOTChallenge tables, and evaluation.
+
+The notebook, the CLI (``python -m thesislib track ...``) and the benchmark call these
+functions, so a number in the book comes from the same code as a full-scale run.
+
+* :class:`SiamPairDataset` cuts template/search pairs from SynthRoad drives as pysot does
+  from videos: a template around the target in one frame and a search region around the same
+  place in a frame a few steps later, shifted and scaled at random; :func:`train_siamrpn`
+  trains :class:`~thesislib.models.siamrpn.SiamRPN` on them with ``engine.Trainer``.
+* Detectors for :class:`~thesislib.tracking.MultiTracker`: :class:`ModelDetector` (a trained
+  YOLOv5) and :class:`ReplayDetector` (precomputed detections, e.g. :func:`noisy_detections`:
+  ground truth with drop-outs, jitter and false alarms).
+* :func:`frames_to_mot` turns ground truth into MOTChallenge rows and splits off the boxes
+  that are not evaluated (too small, occluded or truncated, as KITTI's devkit ignores them);
+  :func:`evaluate_tracking` drops the hypotheses that cover only such boxes and calls
+  :func:`~thesislib.metrics.clear_mot` over one or many sequences.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from thesislib import models
+from thesislib.data.detection import letterbox
+from thesislib.engine import TrainConfig, Trainer
+from thesislib.losses.siamrpn import anchor_targets, siamrpn_loss
+from thesislib.metrics.tracking import box_iou_xywh, clear_mot
+from thesislib.tracking import MultiTracker, SiamRPNTracker
+from thesislib.tracking.siamrpn_tracker import context_size, crop_square
+
+__all__ = ["THESIS_TABLE_4_8", "THESIS_TRAIN", "SiamPairDataset", "SiamRPNRun", "train_siamrpn", "siamrpn_loss_fn",
+           "ModelDetector", "ReplayDetector", "noisy_detections", "frames_to_mot", "kitti_to_mot",
+           "remove_ignored", "evaluate_tracking", "follow_single", "make_multitracker", "track_drives",
+           "StandStill"]
+
+#: Table 4.8 of the thesis (Auckland recordings): MOTA %, MOTP %, MT, ML (as printed; they read
+#: as percentages of the tracks), FP, FN, FM. IDSW is not reported.
+THESIS_TABLE_4_8 = {
+    "YOLOv5-CBAM-Transformer + DaSiamRPN": (33.70, 74.10, 21.2, 39.7, 307, 3998, 84),
+    "YOLOv5-CBAM + DaSiamRPN": (37.80, 75.90, 19.4, 36.2, 311, 14427, 171),
+    "YOLOv5-CBAM + modified SiamRPN": (37.30, 76.40, 12.6, 45.8, 591, 12769, 198),
+    "YOLOv5-CBAM-Transformer + modified SiamRPN": (38.90, 76.70, 15.5, 32.7, 276, 15962, 247),
+}
+
+#: The thesis' tracking training settings (§4.2.3): Adam, lr 1e-4 (steps set by the caller).
+THESIS_TRAIN = TrainConfig(optimizer="adam", lr=1e-4, batch_size=16)
+
+
+def _track_boxes(frames) -> dict[int, list[tuple[int, np.ndarray]]]:
+    """``track id -> [(frame index, box xyxy), ...]`` over a list of ``Frame``."""
+    tracks: dict[int, list] = {}
+    for t, frame in enumerate(frames):
+        for track_id, box in zip(frame.track_ids, frame.boxes):
+            tracks.setdefault(int(track_id), []).append((t, np.asarray(box, dtype=np.float64)))
+    return tracks
+
+
+class SiamPairDataset(Dataset):
+    """Template/search pairs from drives (Li et al. 2018 §4.1; pysot's augmentation).
+
+    Pair ``i`` is drawn with its own seed ``(seed, i)``: a vehicle, a template frame ``t``
+    and a search frame ``t + d``, ``1 <= d <= max_gap``. The template is the square of
+    ``context_size(w, h)`` around the target at ``t``, resized to 127; the search region is
+    the square 255/127 times larger around the target's position *at t* (where a tracker
+    would look), moved by up to ``shift`` search-crop pixels and scaled by up to ``± scale``,
+    so the target at ``t + d`` sits off-centre as it does while tracking.
+
+    Args:
+        sequences: drives, each a list of ``Frame`` (``SynthRoad.sequence``).
+        config: the model's config (crop sizes, anchors).
+        num_pairs: the dataset's length.
+        max_gap: largest frame gap between template and search.
+        shift, scale: search-crop augmentation (pysot's AlexNet SiamRPN: 64 px, 0.18; smaller
+            here since the gap already moves the target).
+        min_size: targets smaller than this (pixels, either side) are not used.
+
+    Items: ``z [3, Z, Z]`` and ``x [3, X, X]`` (the config's template and search sizes, 127
+    and 255 in the paper) as float 0–255, as the tracker feeds them; ``label [k, S, S]``,
+    ``deltas [4, k, S, S]``, ``weight [k, S, S]``; ``box``, the target in search-crop
+    pixels (x1, y1, x2, y2).
+    """
+
+    def __init__(self, sequences: Sequence[Sequence], config, num_pairs: int = 512, max_gap: int = 3,
+                 shift: float = 16.0, scale: float = 0.1, min_size: float = 8.0, seed: int = 0):
+        self.sequences, self.config = [list(s) for s in sequences], config
+        self.num_pairs, self.max_gap, self.shift, self.scale, self.seed = num_pairs, max_gap, shift, scale, seed
+        self.candidates = []  # (sequence, template frame, search frame, box at t, box at t + d)
+        for s, frames in enumerate(self.sequences):
+            for track in _track_boxes(frames).values():
+                by_frame = {t: b for t, b in track if min(b[2] - b[0], b[3] - b[1]) >= min_size}
+                for t, box in by_frame.items():
+                    self.candidates += [(s, t, t + d, box, by_frame[t + d]) for d in range(1, max_gap + 1)
+                                        if t + d in by_frame]
+        if not self.candidates:
+            raise ValueError(f"no vehicle of at least {min_size} px appears in two frames {max_gap} apart")
+
+    def __len__(self) -> int:
+        return self.num_pairs
+
+    def __getitem__(self, i: int) -> dict:
+        rng = np.random.default_rng(np.random.SeedSequence((self.seed, int(i))))
+        s, t, u, box_t, box_u = self.candidates[rng.integers(len(self.candidates))]
+        cfg = self.config
+        template_image, search_image = self.sequences[s][t].image, self.sequences[s][u].image
+        fill = template_image.reshape(-1, 3).mean(axis=0)
+        w, h = box_t[2] - box_t[0], box_t[3] - box_t[1]
+        center = np.array([box_t[0] + w / 2, box_t[1] + h / 2])
+        side = context_size(w, h)
+        # boxes are in corner coordinates, crops take pixel centres: -0.5, as the tracker crops
+        z = crop_square(template_image, center - 0.5, side, cfg.template_size, fill)
+        search_side = side * cfg.search_size / cfg.template_size * (1 + rng.uniform(-self.scale, self.scale))
+        scale = cfg.search_size / search_side
+        search_center = center + rng.uniform(-self.shift, self.shift, 2) / scale
+        x = crop_square(search_image, search_center - 0.5, search_side, cfg.search_size, fill)
+        # the target at t + d relative to the crop's middle pixel, where the anchors' centre is;
+        # the tracker inverts exactly this map (centre + offset / scale)
+        middle = (cfg.search_size - 1) / 2
+        target = np.r_[(box_u[:2] - search_center) * scale + middle, (box_u[2:] - search_center) * scale + middle]
+        targets = anchor_targets(target, cfg, rng)
+        return dict(z=torch.from_numpy(z.transpose(2, 0, 1).astype(np.float32)),  # [3, Z, Z]
+                    x=torch.from_numpy(x.transpose(2, 0, 1).astype(np.float32)),  # [3, X, X]
+                    label=torch.from_numpy(targets.label), deltas=torch.from_numpy(targets.deltas),
+                    weight=torch.from_numpy(targets.weight), box=torch.from_numpy(target.astype(np.float32)))
+
+
+def siamrpn_loss_fn(model, batch):
+    """``loss_fn(model, batch) -> (loss, {"cls", "loc"})`` for ``engine.Trainer`` (Eq. 3.31)."""
+    cls, loc = model(batch["z"], batch["x"])
+    return siamrpn_loss(cls, loc, batch["label"], batch["deltas"], batch["weight"])
+
+
+@dataclass
+class SiamRPNRun:
+    """A trained SiamRPN and its training history (one dict per logged step)."""
+
+    name: str
+    model: torch.nn.Module
+    history: list[dict]
+
+
+def train_siamrpn(train_set: Dataset, config: TrainConfig, name: str = "siamrpn-alexnet",
+                  **model_overrides) -> SiamRPNRun:
+    """Build ``models.create(name, **model_overrides)`` and train it on ``train_set`` pairs.
+
+    ``model_overrides`` must give the config the dataset was cut for (e.g. ``width=0.25``).
+    """
+    torch.manual_seed(config.seed)  # the initialisation depends on the run's seed only
+    model = models.create(name, **model_overrides)
+    if train_set.config != model.config:
+        raise ValueError(f"pairs were cut for {train_set.config}, the model is {model.config}")
+    trainer = Trainer(model, config, train_set, siamrpn_loss_fn, model_name=name, model_config=model.config)
+    history = trainer.fit()
+    return SiamRPNRun(name, model.eval(), history)
+
+
+class ModelDetector:
+    """A trained YOLOv5 as a MultiTracker detector: ``detector(image) -> (boxes xyxy, scores)``.
+
+    Images are letterboxed to ``size`` as in training; the boxes are mapped back and clipped
+    to the image.
+    """
+
+    def __init__(self, model, size: tuple[int, int], conf_threshold: float = 0.3, iou_threshold: float = 0.5):
+        from thesislib.tasks.detection import predict  # the detection chapter's decode + NMS
+        self.model, self.size, self._predict = model, tuple(size), predict
+        self.conf_threshold, self.iou_threshold = conf_threshold, iou_threshold
+
+    def __call__(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        boxed, _, scale = letterbox(image, np.zeros((0, 4)), self.size)
+        tensor = torch.from_numpy(np.ascontiguousarray(boxed)).permute(2, 0, 1).float()[None] / 255  # [1, 3, H, W]
+        out = self._predict(self.model, tensor, self.conf_threshold, self.iou_threshold)[0]
+        boxes = out["boxes"].numpy().astype(np.float64) / scale
+        height, width = image.shape[:2]
+        boxes = np.clip(boxes, 0, [width, height, width, height])  # the part of each box inside the image
+        return boxes, out["scores"].numpy().astype(np.float64)
+
+
+class ReplayDetector:
+    """Precomputed detections, one ``(boxes xyxy, scores)`` per frame, returned in order."""
+
+    def __init__(self, detections: Sequence[tuple[np.ndarray, np.ndarray]]):
+        self.detections, self.t = list(detections), 0
+
+    def __call__(self, image) -> tuple[np.ndarray, np.ndarray]:
+        if self.t >= len(self.detections):
+            raise IndexError(f"ReplayDetector holds {len(self.detections)} frames; asked for frame {self.t + 1}")
+        boxes, scores = self.detections[self.t]
+        self.t += 1
+        return boxes, scores
+
+
+def noisy_detections(boxes_per_frame: Sequence[np.ndarray], image_size: tuple[int, int], seed: int = 0,
+                     drop: float = 0.1, jitter: float = 0.05, false_alarms: float = 0.2,
+                     ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Detections made from ground-truth boxes: each is dropped with probability ``drop``,
+    its corners moved by Gaussian noise of ``jitter`` × its size, and each frame gets
+    Poisson(``false_alarms``) boxes at random places. Scores: 0.9 for true, 0.5 for false.
+
+    Args:
+        boxes_per_frame: ``[N_t, 4]`` xyxy per frame.
+        image_size: ``(H, W)``, the range of the false alarms.
+    """
+    rng = np.random.default_rng(seed)
+    height, width = image_size
+    out = []
+    for boxes in boxes_per_frame:
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        kept = boxes[rng.random(len(boxes)) >= drop]
+        size = np.tile(kept[:, 2:] - kept[:, :2], 2)
+        noisy = kept + rng.normal(0, jitter, kept.shape) * size
+        noisy = np.c_[np.minimum(noisy[:, :2], noisy[:, 2:] - 1), np.maximum(noisy[:, 2:], noisy[:, :2] + 1)]
+        n_false = rng.poisson(false_alarms)
+        wh = rng.uniform(0.03, 0.12, (n_false, 1)) * width * np.array([[1.0, 0.7]])
+        xy = rng.uniform(0, 1, (n_false, 2)) * (np.array([width, height]) - wh)
+        out.append((np.r_[noisy, np.c_[xy, xy + wh]], np.r_[np.full(len(noisy), 0.9), np.full(n_false, 0.5)]))
+    return out
+
+
+def frames_to_mot(frames, min_height: float = 0.0, max_occlusion: float = 1.0,
+                  max_truncation: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Ground truth of a drive as MOTChallenge rows ``frame (1-based), id, x, y, w, h``.
+
+    Returns ``(gt, ignored)``: the vehicles evaluated (at least ``min_height`` pixels tall,
+    occlusion and truncation at most these fractions) and the others, which
+    :func:`evaluate_tracking` neither counts as misses nor lets count as false positives.
+    """
+    rows, ignored = [], []
+    for t, frame in enumerate(frames, start=1):
+        for track_id, box, occ, trunc in zip(frame.track_ids, frame.boxes, frame.occlusion, frame.truncation):
+            row = [t, int(track_id), box[0], box[1], box[2] - box[0], box[3] - box[1]]
+            keep = row[5] >= min_height and occ <= max_occlusion and trunc <= max_truncation
+            (rows if keep else ignored).append(row)
+    return np.array(rows, dtype=np.float64).reshape(-1, 6), np.array(ignored, dtype=np.float64).reshape(-1, 6)
+
+
+def kitti_to_mot(objects, min_height: float = 25.0, types: tuple[str, ...] = ("Car", "Van"),
+                 max_occlusion: int = 2, max_truncation: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """KITTI tracking labels as ``(gt, ignored)`` MOTChallenge rows (1-based frames).
+
+    As KITTI's devkit: cars and vans at least ``min_height`` pixels tall (25, "moderate"),
+    with occlusion and truncation levels at most these, are evaluated; the smaller, hidden or
+    truncated ones and ``DontCare`` regions are ignored.
+    """
+    rows, ignored = [], []
+    for obj in objects:
+        x1, y1, x2, y2 = obj.bbox
+        row = [obj.frame + 1, obj.track_id, x1, y1, x2 - x1, y2 - y1]
+        if obj.type in types and y2 - y1 >= min_height and obj.occluded <= max_occlusion \
+                and obj.truncated <= max_truncation:
+            rows.append(row)
+        elif obj.type in types or obj.type == "DontCare":
+            ignored.append(row)
+    gt = np.array(rows, dtype=np.float64).reshape(-1, 6)
+    return gt[np.lexsort((gt[:, 1], gt[:, 0]))], np.array(ignored, dtype=np.float64).reshape(-1, 6)
+
+
+def remove_ignored(hyp: np.ndarray, gt: np.ndarray, ignored: np.ndarray, iou_threshold: float = 0.5) -> np.ndarray:
+    """Drop the hypotheses that overlap an ignored box by at least ``iou_threshold`` and no
+    evaluated box by as much (KITTI's devkit does the same with DontCare and small objects)."""
+    hyp = np.asarray(hyp, dtype=np.float64).reshape(-1, 6)
+    if len(ignored) == 0 or len(hyp) == 0:
+        return hyp
+    keep = np.ones(len(hyp), dtype=bool)
+    for frame in np.unique(hyp[:, 0]):
+        rows = np.flatnonzero(hyp[:, 0] == frame)
+        skip, real = ignored[ignored[:, 0] == frame], gt[gt[:, 0] == frame]
+        if len(skip) == 0:
+            continue
+        covers_ignored = (box_iou_xywh(hyp[rows, 2:6], skip[:, 2:6]) >= iou_threshold).any(axis=1)
+        covers_real = (box_iou_xywh(hyp[rows, 2:6], real[:, 2:6]) >= iou_threshold).any(axis=1) if len(real) \
+            else np.zeros(len(rows), dtype=bool)
+        keep[rows[covers_ignored & ~covers_real]] = False
+    return hyp[keep]
+
+
+def evaluate_tracking(gts: Sequence[np.ndarray], hyps: Sequence[np.ndarray],
+                      ignored: Sequence[np.ndarray] | None = None, iou_threshold: float = 0.5) -> dict:
+    """``clear_mot`` over sequences (paired lists of MOT rows), after :func:`remove_ignored`.
+
+    Frame and id offsets are shared between a sequence's ground truth and its hypotheses,
+    so every sequence is scored on its own and the counts are summed (as MOTChallenge's
+    combined scores are).
+    """
+    if len(gts) != len(hyps) or (ignored is not None and len(ignored) != len(gts)):
+        raise ValueError(f"need as many hypotheses as ground truths, got {len(gts)} and {len(hyps)}")
+    ignored = ignored if ignored is not None else [np.zeros((0, 6))] * len(gts)
+    hyps = [remove_ignored(h, g, i, iou_threshold) for g, h, i in zip(gts, hyps, ignored)]
+    gt_all, hyp_all, frame_offset, id_offset = [], [], 0, 0
+    for gt, hyp in zip(gts, hyps):
+        gt, hyp = np.asarray(gt, dtype=np.float64)[:, :6], np.asarray(hyp, dtype=np.float64).reshape(-1, 6)
+        shift = np.r_[frame_offset, id_offset, 0, 0, 0, 0]
+        gt_all.append(gt + shift)
+        hyp_all.append(hyp + shift)
+        frame_offset += int(max(gt[:, 0].max() if len(gt) else 0, hyp[:, 0].max() if len(hyp) else 0))
+        id_offset += int(max(gt[:, 1].max() if len(gt) else 0, hyp[:, 1].max() if len(hyp) else 0)) + 1
+    return clear_mot(np.concatenate(gt_all), np.concatenate(hyp_all), iou_threshold)
+
+
+def make_multitracker(detector, siamrpn=None, **kwargs) -> MultiTracker:
+    """A MultiTracker over ``detector``; with a SiamRPN model, one :class:`SiamRPNTracker` per
+    track (the thesis' system), else association alone. ``kwargs`` go to MultiTracker,
+    ``tracker_kwargs`` (a dict) to each SiamRPNTracker."""
+    tracker_kwargs = kwargs.pop("tracker_kwargs", {})
+    factory = (lambda: SiamRPNTracker(siamrpn, **tracker_kwargs)) if siamrpn is not None else None
+    return MultiTracker(detector, tracker_factory=factory, **kwargs)
+
+
+def track_drives(drives, detections, siamrpn=None, **kwargs) -> list[np.ndarray]:
+    """Run a fresh :func:`make_multitracker` over each drive (a list of ``Frame``) with its
+    precomputed per-frame detections; returns one MOT table per drive."""
+    if len(drives) != len(detections):
+        raise ValueError(f"need detections for each of the {len(drives)} drives, got {len(detections)}")
+    return [make_multitracker(ReplayDetector(dets), siamrpn, **kwargs).run([f.image for f in drive])
+            for drive, dets in zip(drives, detections)]
+
+
+class StandStill:
+    """The trivial single-object tracker: it reports its first box in every frame (the
+    baseline of the precision and success plots)."""
+
+    def init(self, image, box_xywh) -> None:
+        self.box = np.asarray(box_xywh, dtype=np.float64)
+
+    def track(self, image) -> tuple[np.ndarray, float]:
+        return self.box, 1.0
+
+
+def follow_single(tracker_factory: Callable[[], SiamRPNTracker], frames, track_id: int
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """One-pass evaluation of a single-object tracker (Figs. 4.12–4.13): initialise on the
+    vehicle's first box, track it through the frames where it is labelled; returns the
+    predicted and the true boxes ``[T - 1, 4]`` (x, y, w, h) after the first frame."""
+    track = _track_boxes(frames)[track_id]
+    tracker = tracker_factory()
+    first_t, first = track[0]
+    tracker.init(frames[first_t].image, np.r_[first[:2], first[2:] - first[:2]])
+    predicted, truth = [], []
+    for t, box in track[1:]:
+        predicted.append(tracker.track(frames[t].image)[0])
+        truth.append(np.r_[box[:2], box[2:] - box[:2]])
+    return np.array(predicted).reshape(-1, 4), np.array(truth).reshape(-1, 4)
