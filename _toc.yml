@@ -10,7 +10,9 @@ parts:
     chapters:
       - file: notebooks/01_scene_segmentation
       - file: notebooks/02_vehicle_detection
+      - file: notebooks/03_vehicle_tracking
       - file: notebooks/04_depth_estimation
+      - file: notebooks/05_distance_estimation
   - caption: Back matter
     chapters:
       - file: book/references

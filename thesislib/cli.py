@@ -149,6 +149,8 @@ def _info(args: argparse.Namespace) -> int:
 from thesislib.tasks import depth_cli  # noqa: E402  (imports add_config_arguments from here)
 from thesislib.tasks import segmentation_cli  # noqa: E402
 from thesislib.tasks import detection_cli  # noqa: E402
+from thesislib.tasks import tracking_cli  # noqa: E402
+from thesislib.tasks import distance_cli  # noqa: E402
 
 COMMANDS: list[Command] = [
     Command("info", "versions, machine and registered models", _info, _info_arguments),
@@ -158,6 +160,10 @@ COMMANDS: list[Command] = [
             lambda p: segmentation_cli.add_arguments(p)),
     Command("detect", "chapter 2 vehicle detection: train | eval | ablation", lambda a: detection_cli.main(a),
             lambda p: detection_cli.add_arguments(p)),
+    Command("track", "chapter 2 multi-vehicle tracking: run | eval", lambda a: tracking_cli.main(a),
+            lambda p: tracking_cli.add_arguments(p)),
+    Command("distance", "chapter 4 vehicle distance: train | eval | ablation", lambda a: distance_cli.main(a),
+            lambda p: distance_cli.add_arguments(p)),
 ]
 
 
