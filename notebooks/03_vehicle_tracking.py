@@ -47,7 +47,8 @@ SIAM_STEPS, SIAM_BATCH = (20000, 16) if FULL else (40, 16)
 SIAM_LR = 1e-4 if FULL else 2e-3  # the thesis' Adam rate; a larger one for the short CPU run
 DETECTORS = ("yolov5s-cbam-tr", "yolov5s-cbam") if FULL else ("yolov5n-cbam-tr", "yolov5n-cbam")
 DET_WIDTH = None if FULL else 0.125  # a CPU-sized width multiple
-DET_STEPS, DET_LR, N_DET_TRAIN = (150 * 140, 1e-4, 2250) if FULL else (120, 2e-3, 128)
+DET_STEPS, DET_LR, N_DET_TRAIN = (150 * 140, 1e-4, 2250) if FULL else (450, 3e-3, 256)
+DET_SCHEDULE = dict() if FULL else dict(lr_schedule="cosine", warmup_steps=DET_STEPS // 10, final_lr_ratio=0.05)
 N_TRAIN_DRIVES, N_TEST_DRIVES, DRIVE_FRAMES = (40, 10, 100) if FULL else (3, 2, 40)
 
 # %%
@@ -318,7 +319,7 @@ _ = viz_tracking.plot_ope_curves(results_ope)
 # as notebook 02 does, on SynthRoad frames written as a KITTI object dataset and read back
 # through the KITTI reader: the proposed YOLOv5-CBAM-Transformer and, for the third row of
 # Table 4.8, YOLOv5-CBAM without the Transformer, both at a CPU width, for `DET_STEPS` steps
-# (few: what the shared CPU allowed when this page was executed).
+# with notebook 02's warm-up and cosine decay (few: what a 5-minute page on two cores allows).
 
 # %%
 synth = SynthRoad(seed=SEED, size=SIZE)
@@ -327,7 +328,7 @@ synth.export_kitti(workdir / "val", 32, start=10**6)
 moderate = dict(min_height=0.067 * SIZE[0], max_occlusion=1, max_truncation=0.3)
 det_train = DetectionDataset(workdir / "train", SIZE, flip=True, **moderate)
 det_val = DetectionDataset(workdir / "val", SIZE, **moderate)
-det_config = dataclasses.replace(detection_task.THESIS_TRAIN, max_steps=DET_STEPS, lr=DET_LR, batch_size=8,
+det_config = dataclasses.replace(detection_task.THESIS_TRAIN, max_steps=DET_STEPS, lr=DET_LR, batch_size=8, **DET_SCHEDULE,
                                  seed=SEED, log_every=max(DET_STEPS // 10, 1),
                                  device="cuda" if FULL and torch.cuda.is_available() else "cpu")
 detectors = {}
@@ -392,7 +393,7 @@ for name, r in rows_48.items():
           f"{100 * r['ML'] / n:>6.1f}{r['FP']:>6}{r['FN']:>7}{r['FM']:>5}{r['IDSW']:>6}")
 print(f"{'DaSiamRPN rows':<58}{'not re-implemented (distractor-aware SiamRPN)':>50}")
 # the floor this page reaches: the tracker with detections of known quality; the detectors trained
-# for a minute on a CPU reach far less (see below), so their rows are reported, not asserted
+# for about a minute on a CPU reach less (MOTA about 0.5, see below), so their rows are reported, not asserted
 assert rows_48["noisy ground truth + association only"]["MOTA"] >= 0.7, "MOTA floor on held-out drives"
 
 # %% [markdown]
@@ -485,20 +486,20 @@ print(f"detector + SiamRPN + Hungarian, per frame: {1000 * (time.perf_counter() 
 # The printed table puts the numbers side by side. They are not comparable in level: our
 # drives are short, clean and rendered, and only vehicles of KITTI's moderate size are
 # evaluated, while the thesis tracks every vehicle in real traffic, where its MOTA is 38.9 %.
-# What limits our MOTA is the detector: the shared two-core machine this page was executed
-# on allowed only `DET_STEPS` = 120 training steps per detector (notebook 02 shows what such a
-# budget reaches: a mAP@0.5 well below the thesis'), and its misses and false alarms dominate
-# the errors of the detector rows, so the ≥ 0.7 MOTA floor the page asserts is reached with
-# the noisy ground-truth detections, not with these detectors. With `FULL = True`, or more
+# What limits our MOTA is the detector: a five-minute page on two cores allows
+# `DET_STEPS` = 450 training steps per detector (held-out mAP@0.5 about 0.7, printed above;
+# the thesis' detectors reach 0.98–0.99), and its misses and false alarms dominate the errors
+# of the detector rows (MOTA about 0.5), so the ≥ 0.7 MOTA floor the page asserts is reached
+# with the noisy ground-truth detections, not with these detectors. With `FULL = True`, or more
 # steps on a quiet machine, the detector rows are the ones to read. What the SiamRPN trained
 # for a minute adds is read off the rows with and without it, and its quality as a
 # single-object tracker off the precision and success plots beside the first-box baseline;
 # in the multi-vehicle loop it reports a track between detections only when its box is
 # confident and agrees with the track's motion. On this page's budget it does not help: it
 # loses to the first-box baseline on the plots, and with the noisy ground truth its bridged
-# boxes add false positives, so the row with it scores below association alone; the
-# detectors trained for 120 steps find almost no vehicle above the 0.4 score threshold, so
-# their rows miss every box (MOTA 0). The DaSiamRPN rows (distractor-aware training and a distractor-aware score) are
+# boxes add false positives, so the row with it scores below association alone; with the
+# trained detectors it changes MOTA by less than the differences between the two detectors.
+# The DaSiamRPN rows (distractor-aware training and a distractor-aware score) are
 # not re-implemented. With `FULL = True` and a GPU the notebook trains the paper-sized
 # networks with the thesis' settings.
 #
