@@ -31,7 +31,7 @@ from thesislib.models.common import C3, SPP, ConvBNAct, Focus, make_divisible
 from thesislib.models.registry import register
 from thesislib.models.swin import SwinStage
 
-__all__ = ["ANCHORS", "C3STR", "Detect", "YOLOv5", "YOLOv5Config", "decode", "decode_distance"]
+__all__ = ["ANCHORS", "C3STR", "Detect", "YOLODetector", "YOLOv5", "YOLOv5Config", "decode", "decode_distance"]
 
 #: The v5.0 default anchors (w, h) in pixels at a 640 input, for P3/8, P4/16 and P5/32.
 ANCHORS = (((10, 13), (16, 30), (33, 23)),
@@ -175,7 +175,39 @@ class YOLOv5Config:
         assert self.num_classes >= 1, "num_classes must be >= 1"
 
 
-class YOLOv5(nn.Module):
+class YOLODetector(nn.Module):
+    """What YOLOv5 and YOLOv7 share around their own ``forward_features``: the head call,
+    box (and distance) decoding and the layer table. Subclasses set ``cfg`` and ``detect``."""
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        return self.detect(self.forward_features(x))
+
+    def decode(self, outputs: list[torch.Tensor]) -> torch.Tensor:
+        """``[B, N, 5 + C + D]`` boxes ``cx, cy, w, h`` (pixels), probabilities (Eq. 3.8–3.11)
+        and distances in metres."""
+        return decode(outputs, self.detect.anchors, self.detect.strides,
+                      self.detect.num_distance, self.detect.max_distance)
+
+    def layer_table(self, image_size: tuple[int, int] = (640, 640)) -> list[dict]:
+        """One row per top-level layer: name, module type, parameters and output shape at
+        ``image_size`` (the table YOLOv5's ``parse_model`` prints at build time)."""
+        shapes: dict[str, tuple] = {}
+        hooks = [m.register_forward_hook(lambda m, i, o, name=name: shapes.__setitem__(
+            name, tuple(o.shape[1:]) if isinstance(o, torch.Tensor) else [tuple(t.shape[1:]) for t in o]))
+            for name, m in self.named_children()]
+        try:
+            with torch.no_grad():
+                was_training = self.training
+                self.eval()(torch.zeros(1, self.cfg.in_chans, *image_size))
+                self.train(was_training)
+        finally:
+            for hook in hooks:
+                hook.remove()
+        return [dict(name=name, module=type(m).__name__, params=sum(p.numel() for p in m.parameters()),
+                     output=shapes.get(name)) for name, m in self.named_children()]
+
+
+class YOLOv5(YOLODetector):
     """YOLOv5 v5.0: backbone (Focus, CSP stages, SPP), PANet neck, Detect head (§3.1.3).
 
     ``forward(x)`` takes ``[B, 3, H, W]`` with H and W multiples of 32 and returns the raw
@@ -237,39 +269,12 @@ class YOLOv5(nn.Module):
         out5 = self.out5(self.cat_attn5(torch.cat([self.down4(out4), lat5], 1)))  # [B, c5, H/32, W/32]
         return [out3, out4, out5]
 
-    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        return self.detect(self.forward_features(x))
-
-    def decode(self, outputs: list[torch.Tensor]) -> torch.Tensor:
-        """``[B, N, 5 + C + D]`` boxes ``cx, cy, w, h`` (pixels), probabilities (Eq. 3.8–3.11)
-        and distances in metres."""
-        return decode(outputs, self.detect.anchors, self.detect.strides,
-                      self.detect.num_distance, self.detect.max_distance)
-
     def fuse(self) -> "YOLOv5":
         """Fold every ConvBNAct's BatchNorm into its convolution, in place, for inference."""
         for module in self.modules():
             if isinstance(module, ConvBNAct):
                 module.fuse()
         return self
-
-    def layer_table(self, image_size: tuple[int, int] = (640, 640)) -> list[dict]:
-        """One row per top-level layer: name, module type, parameters and output shape at
-        ``image_size`` (the table YOLOv5's ``parse_model`` prints at build time)."""
-        shapes: dict[str, tuple] = {}
-        hooks = [m.register_forward_hook(lambda m, i, o, name=name: shapes.__setitem__(
-            name, tuple(o.shape[1:]) if isinstance(o, torch.Tensor) else [tuple(t.shape[1:]) for t in o]))
-            for name, m in self.named_children()]
-        try:
-            with torch.no_grad():
-                was_training = self.training
-                self.eval()(torch.zeros(1, self.cfg.in_chans, *image_size))
-                self.train(was_training)
-        finally:
-            for hook in hooks:
-                hook.remove()
-        return [dict(name=name, module=type(m).__name__, params=sum(p.numel() for p in m.parameters()),
-                     output=shapes.get(name)) for name, m in self.named_children()]
 
 
 # --- registered variants: yolov5{n,s,m}[-ca|-se|-cbam][-tr], yolov5{n,s,m}-se-c3[-tr] -------

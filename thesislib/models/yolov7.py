@@ -47,7 +47,7 @@ from thesislib.models.common import (ELAN, SPPCSPC, ConvBNAct, ImplicitConv, MPT
                                      make_divisible)
 from thesislib.models.registry import register
 from thesislib.models.yolov5 import ANCHORS as YOLOV5_ANCHORS
-from thesislib.models.yolov5 import C3STR, STRIDES, Detect, YOLOv5, decode
+from thesislib.models.yolov5 import C3STR, STRIDES, Detect, YOLODetector
 
 __all__ = ["ANCHORS", "ImplicitDetect", "YOLOv7", "YOLOv7Config", "YOLOV7", "YOLOV7_TINY", "YOLOV7X"]
 
@@ -129,7 +129,7 @@ class YOLOv7Config:
         assert self.width > 0, "width must be positive"
 
 
-class YOLOv7(nn.Module):
+class YOLOv7(YOLODetector):
     """YOLOv7 (§3.1.4): stem, ELAN backbone, SPPCSPC, ELAN PANet neck, IDetect.
 
     ``forward(x)`` takes ``[B, 3, H, W]`` with H and W multiples of 32 and returns the raw
@@ -215,15 +215,6 @@ class YOLOv7(nn.Module):
         out5 = self.out5(torch.cat([self.down4(out4), spp], 1))  # cat [B, 2 m4 + spp, H/32, W/32]
         return [head(attn(y)) for y, attn, head in zip((out3, out4, out5), self.attn, self.head)]
 
-    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        return self.detect(self.forward_features(x))
-
-    def decode(self, outputs: list[torch.Tensor]) -> torch.Tensor:
-        """``[B, N, 5 + C + D]`` boxes ``cx, cy, w, h`` (pixels), probabilities (Eq. 3.8–3.11)
-        and distances in metres."""
-        return decode(outputs, self.detect.anchors, self.detect.strides,
-                      self.detect.num_distance, self.detect.max_distance)
-
     def fuse(self) -> "YOLOv7":
         """The deploy form, in place, for inference: every ConvBNAct's BN folded into its
         convolution, every RepConv into one 3x3 convolution, the implicit layers into the
@@ -234,7 +225,6 @@ class YOLOv7(nn.Module):
                 module.fuse()
         return self
 
-    layer_table = YOLOv5.layer_table
 
 
 # --- the released architectures and the registered variants ------------------------------
