@@ -45,9 +45,11 @@ SIZE = (640, 640) if FULL else (128, 416)  # (H, W), multiples of 32
 MODEL = "yolov7-cbam-tr" if FULL else "yolov7-tiny"
 WIDTH = None if FULL else 0.125  # a CPU-sized channel multiple
 N_TRAIN, N_VAL = (2800, 1200) if FULL else (192, 48)  # the thesis: a 7:3 split of 4,000 frames
-STEPS = 5000 if FULL else 240
+STEPS = 5000 if FULL else 600
 BATCH = 1 if FULL else 8
 OPTIMIZER, LR = ("sgd", 0.01) if FULL else ("adam", 3e-3)  # the thesis' rate; Adam for the short CPU run
+# The thesis names no schedule; the CPU run warms up and decays as the detection chapter does.
+SCHEDULE, WARMUP = ("constant", 0) if FULL else ("cosine", 60)
 GAIN = 100.0  # omega of Eq. 3.35, as the thesis
 MAX_DISTANCE = 100.0  # metres, the range of the distance output
 CONF = 0.25 if FULL else 0.1  # detections scored by the thesis' protocol; lower for the short CPU run
@@ -228,11 +230,13 @@ print("loss terms at initialisation:", {k: round(v, 3) for k, v in terms.items()
 # The thesis trains with learning rate 0.01, batch 1, for 5000 iterations (§4.1.4); YOLOv7's
 # own settings (SGD, momentum 0.937, batch 16, 300 epochs) are `task.V7_TRAIN`. On two CPU
 # cores we train YOLOv7-tiny at width 0.125 (about 0.1 M parameters) for only a short run of
-# batch 8 with Adam at a larger rate, which, as in the detection chapter, learns far faster
-# than the thesis' rate in a budget this short. `FULL = True` restores the thesis' settings.
+# batch 8 with Adam at a larger rate, warmed up over 60 steps and decayed along a cosine to 5 %
+# (the detection chapter's recipe), which learns far faster than the thesis' constant rate in
+# a budget this short. `FULL = True` restores the thesis' settings.
 
 # %%
 config = dataclasses.replace(task.THESIS_TRAIN, max_steps=STEPS, batch_size=BATCH, optimizer=OPTIMIZER, lr=LR,
+                             lr_schedule=SCHEDULE, warmup_steps=WARMUP, final_lr_ratio=0.05,
                              betas=(0.937, 0.999), seed=SEED, log_every=max(STEPS // 20, 1),
                              device="cuda" if FULL and torch.cuda.is_available() else "cpu")
 start = time.perf_counter()
@@ -283,9 +287,10 @@ assert result.ranging["learnt"]["rmse"] < result.ranging["pinhole_height"]["rmse
 # vehicles include vans and trucks), but not the ground-contact estimate, which is nearly
 # exact on SynthRoad's flat road and level camera at a known height; a real road and a
 # pitching car break that assumption (see the KITTI frames below). In a run this short the
-# detector itself is weak: it finds few vehicles, mostly near and unoccluded ones, and on
-# those few matched pairs the pinhole estimates are better than the learnt ones. The thesis'
-# protocol therefore says more about the detector than about the ranging at this budget.
+# detector itself is weak: it finds few vehicles, mostly near and unoccluded ones, so the
+# thesis' protocol scores a few dozen pairs at most, and which estimate wins on them changes
+# from seed to seed. At this budget that protocol says more about the detector than about
+# the ranging; the ranging at the true boxes is the comparison this page asserts.
 
 # %%
 _ = viz_distance.plot_error_vs_distance({"learnt": result.ranging["learnt"]["pairs"],
@@ -388,6 +393,48 @@ for r in ablation.summary_rows(report):
     print(f"{r['thesis_name']:<26}{ablation.THESIS_TABLE_4_9.get(r['thesis_name'], float('nan')):>12.3f}"
           f"{thesis[0]:>7.2f}{thesis[1]:>7.2f}{thesis[2]:>7.2f}   {r['rmse']:>6.2f}±{r['rmse_std']:<6.2f}{ours}"
           f"{r['pinhole']:>8.2f}{r['map50']:>7.3f}")
+print("\npaired with the plain model of the same seed (ranging RMSE, m):")
+for r in ablation.summary_rows(report)[1:]:
+    within = abs(r["delta_rmse"]) <= 2 * r["delta_rmse_std"] if np.isfinite(r["delta_rmse_std"]) else None
+    verdict = {True: "within twice its spread over seeds", False: "larger than twice its spread", None: "one seed"}[within]
+    print(f"  {r['thesis_name']:<26} {r['delta_rmse']:+.2f} ± {r['delta_rmse_std']:.2f}  ({verdict})")
+
+# %% [markdown]
+# The thesis finds CBAM 0.07 m and CBAM-Transformer 0.46 m better than plain YOLOv7 (Table
+# 4.9), after 5000 iterations on KITTI. The verdicts above say whether our differences exceed
+# the spread over seeds; at a budget of minutes on synthetic frames an ordering within that
+# spread is not evidence either way.
+#
+# ### What $\omega = 100$ does to the other terms
+#
+# The loss terms at initialisation above show the distance term a hundred times larger than
+# the box and objectness terms, and it stays ten times larger at the end of training. The same
+# script, run for plain YOLOv7-tiny with $\omega = 1$ and the same seeds, writes a second file:
+#
+# ```
+# python -m thesislib distance ablation --variants plain --gain 1 --seeds 0 1 2 --out results/distance_ablation_gain1.json
+# ```
+
+# %%
+GAIN_FILES = {100.0: ABLATION_FILE, 1.0: "../results/distance_ablation_gain1.json"}
+print(f"{'omega':>6}{'ranging RMSE (m)':>20}{'mAP@0.5':>16}{'matched':>9}")
+for gain, path in GAIN_FILES.items():
+    if not Path(path).exists():
+        print(f"{gain:>6.0f}  {path} has not been generated yet")
+        continue
+    gain_report = json.loads(Path(path).read_text())
+    assert gain_report["config"]["distance_gain"] == gain, path
+    plain = next(r for r in ablation.summary_rows(gain_report) if r["variant"] == "")
+    print(f"{gain:>6.0f}{plain['rmse']:>12.2f} ± {plain['rmse_std']:<5.2f}{plain['map50']:>9.3f} ± {plain['map50_std']:<5.3f}"
+          f"{plain['count']:>7.1f}")
+
+# %% [markdown]
+# Read the two rows together: at this budget the large gain buys no better ranging at the true
+# boxes, and the detector it shares its features with learns far less, so fewer vehicles are
+# matched and the thesis' protocol has less to score. The thesis trains 5000 iterations on
+# real data, where the detection terms have time to catch up; we keep its $\omega$ as the
+# default and the chapter's setting, and the argument (`--gain`, `YOLOLossConfig.distance`)
+# is there for the trade-off.
 
 # %% [markdown]
 # ## Results beside the thesis
@@ -419,5 +466,7 @@ for r in ablation.summary_rows(report):
 #   and the misses and false detections beside it.
 # * On held-out SynthRoad frames the learnt distances beat the box-height pinhole estimate on
 #   the same true boxes (asserted above); the ground-contact estimate, exact on a flat road,
-#   stays better at this budget, and so do both pinhole estimates on the few vehicles the
-#   weak short-run detector finds.
+#   stays better at this budget. On the few vehicles the short-run detector finds, the
+#   comparison is too small to rank the three.
+# * $\omega = 100$ makes the distance term dominate the loss; at this budget it costs the
+#   detector most of its mAP without better ranging (the two-gain table above).

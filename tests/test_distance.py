@@ -262,6 +262,13 @@ def test_cli_ablation_writes_results_file(tmp_path):
         assert set(r["pinhole"]) == {"height", "ground"} and len(r["count_bins"]) == 3
     rows = ablation.summary_rows(report)
     assert [r["name"] for r in rows] == ["yolov7-tiny", "yolov7-tiny-cbam"] and rows[0]["seeds"] == 1
+    # started again with the same settings, it keeps the finished runs instead of redoing them
+    assert report["config"]["lr_schedule"] == "cosine" and isinstance(report["height_prior"], float)
+    assert main(["distance", "ablation", "--out", str(out), "--steps", "1", "--seeds", "0", "--variants",
+                 "plain", "cbam", "--train-frames", "2", "--val-frames", "2", "--batch-size", "1",
+                 "--size", "64", "192"]) == 0
+    again = json.loads(out.read_text())
+    assert [r["train_seconds"] for r in again["runs"]] == [r["train_seconds"] for r in report["runs"]]
 
 
 def test_distances_at_boxes_reads_the_label_column():

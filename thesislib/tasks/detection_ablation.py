@@ -9,21 +9,21 @@ sit beside ours in the notebook; ours are a CPU-sized budget and say so.
 """
 from __future__ import annotations
 
-import json
+import math
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from thesislib import utils
-from thesislib.checkpoint import atomic_write
 from thesislib.data.detection import DetectionDataset
 from thesislib.data.synthetic import SynthRoad
 from thesislib.engine import TrainConfig
 from thesislib.metrics.detection import images_per_second
+from thesislib.tasks.ablation_report import AblationReport
 from thesislib.tasks.detection import evaluate_detector, train_detector
 
 __all__ = ["AblationConfig", "THESIS_TABLE_4_7", "VARIANTS", "run_ablation", "summary_rows"]
@@ -95,27 +95,13 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
         ``{"command", "config", "environment", "runs": [{variant, name, seed, map50,
         map50_95, precision, recall, fps, params, gflops_640, train_seconds}, ...]}``.
     """
-    runs = []
-    if out is not None and Path(out).exists():
-        previous = json.loads(Path(out).read_text())
-        if previous.get("config") == json.loads(json.dumps(asdict(cfg))):
-            runs = previous["runs"]
-    done = {(r["variant"], r["seed"]) for r in runs}
-
-    def write() -> dict:
-        report = dict(command=command or f"run_ablation({cfg!r})", config=asdict(cfg),
-                      environment=utils.environment_info(), runs=runs)
-        if out is not None:
-            Path(out).parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(out, lambda f: f.write(json.dumps(report, indent=1).encode()))
-        return report
-
+    report = AblationReport(cfg, out, command or f"run_ablation({cfg!r})", key=("variant", "seed"))
     with tempfile.TemporaryDirectory() as tmp:
         train_set, val_set = _datasets(cfg, Path(tmp))
         for suffix in cfg.variants:
             name = f"yolov5{cfg.size_letter}{suffix}"
             for seed in cfg.seeds:
-                if (suffix, seed) in done:
+                if report.done(variant=suffix, seed=seed):
                     continue
                 train_cfg = TrainConfig(max_steps=cfg.steps, batch_size=cfg.batch_size, optimizer=cfg.optimizer,
                                         lr=cfg.lr, lr_schedule=cfg.lr_schedule, warmup_steps=cfg.warmup_steps,
@@ -126,18 +112,21 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
                 seconds = time.perf_counter() - start
                 metrics = evaluate_detector(run.model, val_set)
                 torch.manual_seed(seed)
-                runs.append(dict(
+                report.add(dict(
                     variant=suffix, name=name, seed=seed,
                     **{k: metrics[k] for k in ("map50", "map50_95", "precision", "recall")},
                     fps=images_per_second(run.model, cfg.image_size, 1, cfg.fps_iterations),
                     params=utils.count_parameters(run.model),
                     gflops_640=utils.count_flops(run.model, torch.zeros(1, 3, 640, 640)) / 1e9,
                     train_seconds=seconds, history=run.history))
-                write()
                 if progress:
                     print(f"{name} seed {seed}: mAP@0.5 {metrics['map50']:.3f}, "
                           f"mAP@0.5:0.95 {metrics['map50_95']:.3f}", flush=True)
-    return write()
+    return report.write()
+
+
+def _nan(value) -> float:
+    return math.nan if value is None else value  # the report stores NaN as null
 
 
 def summary_rows(report: dict) -> list[dict]:
@@ -151,11 +140,11 @@ def summary_rows(report: dict) -> list[dict]:
         row = dict(variant=suffix, name=mine[0]["name"], thesis_name=VARIANTS.get(suffix, suffix),
                    seeds=len(mine), params=mine[0]["params"], gflops_640=mine[0]["gflops_640"])
         for key in ("map50", "map50_95", "fps"):
-            values = np.array([r[key] for r in mine])
+            values = np.array([_nan(r[key]) for r in mine], dtype=np.float64)
             row[key] = float(values.mean())
             row[f"{key}_std"] = float(values.std(ddof=1)) if len(values) > 1 else float("nan")
         for key in ("map50", "map50_95"):
-            deltas = np.array([r[key] - baseline[r["seed"]][key] for r in mine if r["seed"] in baseline])
+            deltas = np.array([_nan(r[key]) - _nan(baseline[r["seed"]][key]) for r in mine if r["seed"] in baseline])
             row[f"delta_{key}"] = float(deltas.mean()) if len(deltas) else float("nan")
             row[f"delta_{key}_std"] = float(deltas.std(ddof=1)) if len(deltas) > 1 else float("nan")
         rows.append(row)

@@ -10,22 +10,21 @@ KITTI training frames, 5000 iterations, a GPU) sit beside ours in the notebook.
 """
 from __future__ import annotations
 
-import json
 import math
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from thesislib import utils
-from thesislib.checkpoint import atomic_write
 from thesislib.data.detection import DetectionDataset
 from thesislib.data.synthetic import SynthRoad
 from thesislib.engine import TrainConfig
 from thesislib.losses.yolo import YOLOLossConfig
+from thesislib.tasks.ablation_report import AblationReport
 from thesislib.tasks.distance import evaluate_distance, fit_height_prior, train_distance
 
 __all__ = ["AblationConfig", "THESIS_TABLE_4_9", "THESIS_TABLE_5_6", "VARIANTS", "run_ablation", "summary_rows"]
@@ -54,6 +53,8 @@ class AblationConfig:
         variants: suffixes (keys of :data:`VARIANTS`).
         seeds: one run per seed and variant (weights, data order and flips follow it).
         steps, batch_size, optimizer, lr: training budget, the same for every run.
+        lr_schedule, warmup_steps, final_lr_ratio: the rate's curve (``engine.TrainConfig``),
+            the detection chapter's warm-up and cosine decay.
         distance_gain: omega of Eq. 3.35.
         image_size: ``(H, W)`` of the SynthRoad frames.
         train_frames, val_frames: SynthRoad frames (held-out ones are other scenes).
@@ -64,10 +65,13 @@ class AblationConfig:
     width: float | None = 0.125
     variants: tuple[str, ...] = ("", "-cbam", "-cbam-tr")
     seeds: tuple[int, ...] = (0, 1)
-    steps: int = 200
+    steps: int = 400
     batch_size: int = 8
     optimizer: str = "adam"
-    lr: float = 2e-3
+    lr: float = 3e-3
+    lr_schedule: str = "cosine"
+    warmup_steps: int = 40
+    final_lr_ratio: float = 0.05
     distance_gain: float = 100.0
     image_size: tuple[int, int] = (128, 416)
     train_frames: int = 256
@@ -96,6 +100,9 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
                  progress: bool = False, command: str | None = None) -> dict:
     """Train and evaluate every variant for every seed; write the report to ``out`` (JSON).
 
+    The report is rewritten (atomically) after every run, so an interrupted ablation keeps
+    what it finished; started again with the same ``cfg`` and ``out`` it skips those runs.
+
     Returns:
         ``{"command", "config", "environment", "height_prior", "runs": [{variant, name,
         seed, rmse, mae, rel, count, rmse_bins, count_bins, missed, false, map50, pinhole:
@@ -104,15 +111,18 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
         distance scores are the thesis' protocol (matched detections), ``ranging`` the
         ranging at the ground-truth boxes (``tasks.distance`` module docstring).
     """
-    runs = []
+    report = AblationReport(cfg, out, command or f"run_ablation({cfg!r})", key=("variant", "seed"))
     with tempfile.TemporaryDirectory() as tmp:
         train_set, val_set, prior = _datasets(cfg, Path(tmp))
         for suffix in cfg.variants:
             name = f"{cfg.base}{suffix}"
             for seed in cfg.seeds:
+                if report.done(variant=suffix, seed=seed):
+                    continue
                 train_cfg = TrainConfig(max_steps=cfg.steps, batch_size=cfg.batch_size, optimizer=cfg.optimizer,
-                                        lr=cfg.lr, betas=(0.937, 0.999), seed=seed, progress=progress,
-                                        log_every=max(cfg.steps // 10, 1))
+                                        lr=cfg.lr, lr_schedule=cfg.lr_schedule, warmup_steps=cfg.warmup_steps,
+                                        final_lr_ratio=cfg.final_lr_ratio, betas=(0.937, 0.999), seed=seed,
+                                        progress=progress, log_every=max(cfg.steps // 10, 1))
                 start = time.perf_counter()
                 run = train_distance(name, train_set, train_cfg, YOLOLossConfig(distance=cfg.distance_gain),
                                      **({} if cfg.width is None else {"width": cfg.width}))
@@ -120,34 +130,17 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
                 result = evaluate_distance(run.model, val_set, cfg.conf_threshold, height_prior=prior)
                 ranging = {k: dict(rmse=v["rmse"], rmse_bins=[b["rmse"] for b in v["per_bin"]], count=v["count"])
                            for k, v in result.ranging.items()}
-                runs.append(dict(variant=suffix, name=name, seed=seed, **_scores(result.model),
-                                 map50=result.detection["map50"], ranging=ranging,
-                                 pinhole={k: _scores(v) for k, v in result.baselines.items()},
-                                 params=utils.count_parameters(run.model), train_seconds=seconds,
-                                 history=run.history))
+                report.add(dict(variant=suffix, name=name, seed=seed, **_scores(result.model),
+                                map50=result.detection["map50"], ranging=ranging,
+                                pinhole={k: _scores(v) for k, v in result.baselines.items()},
+                                params=utils.count_parameters(run.model), train_seconds=seconds,
+                                history=run.history), height_prior=prior)
                 if progress:
                     print(f"{name} seed {seed}: RMSE at the true boxes {ranging['learnt']['rmse']:.3f} m "
                           f"(pinhole {ranging['pinhole_height']['rmse']:.3f} m); on {result.model['count']} "
                           f"matched detections {result.model['rmse']:.3f} m; mAP@0.5 {result.detection['map50']:.3f}",
                           flush=True)
-    report = dict(command=command or f"run_ablation({cfg!r})", config=asdict(cfg),
-                  environment=utils.environment_info(), height_prior=prior, runs=runs)
-    if out is not None:
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
-        text = json.dumps(_json_safe(report), indent=1, allow_nan=False)
-        atomic_write(out, lambda f: f.write(text.encode()))
-    return report
-
-
-def _json_safe(value):
-    """NaN (an empty bin, no match) as JSON null; the summary reads null back as NaN."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
+    return report.write(height_prior=prior)
 
 
 def _mean_std(values: list[float]) -> tuple[float, float]:

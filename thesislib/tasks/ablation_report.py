@@ -1,0 +1,69 @@
+"""The JSON report an ablation script writes, kept safe against interruption.
+
+An ablation trains many runs for many minutes; :class:`AblationReport` rewrites the file
+atomically after every finished run, so an interrupted script loses at most the run it was
+in, and started again with the same config it skips what is already there. Used by the
+detection and distance ablations.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict
+from pathlib import Path
+
+from thesislib import utils
+from thesislib.checkpoint import atomic_write
+
+__all__ = ["AblationReport", "json_safe"]
+
+
+def json_safe(value):
+    """NaN and inf (an empty bin, a run without matches) as JSON null, which strict JSON
+    readers accept; summaries read null back as NaN."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
+
+
+class AblationReport:
+    """``{"command", "config", "environment", **extra, "runs": [...]}``, written to ``out``.
+
+    Args:
+        config: the ablation's config dataclass; a file written with another config is
+            ignored (its runs measured something else) and overwritten.
+        out: the JSON path, or ``None`` to keep the report in memory only.
+        command: the command line recorded in the file.
+        key: the run fields that identify a run (e.g. ``("variant", "seed")``).
+    """
+
+    def __init__(self, config, out: str | Path | None, command: str, key: tuple[str, ...]):
+        self.config = json.loads(json.dumps(asdict(config)))  # tuples as lists, as read back
+        self.out, self.command, self.key = out, command, key
+        self.runs: list[dict] = []
+        if out is not None and Path(out).exists():
+            previous = json.loads(Path(out).read_text())
+            if previous.get("config") == self.config:
+                self.runs = previous["runs"]
+
+    def done(self, **key) -> bool:
+        """Whether a run with these key values is already in the report."""
+        return any(all(run[k] == key[k] for k in self.key) for run in self.runs)
+
+    def add(self, run: dict, **extra) -> dict:
+        """Append a finished run and rewrite the file."""
+        self.runs.append(run)
+        return self.write(**extra)
+
+    def write(self, **extra) -> dict:
+        report = dict(command=self.command, config=self.config, environment=utils.environment_info(),
+                      **extra, runs=self.runs)
+        if self.out is not None:
+            Path(self.out).parent.mkdir(parents=True, exist_ok=True)
+            text = json.dumps(json_safe(report), indent=1, allow_nan=False)
+            atomic_write(self.out, lambda f: f.write(text.encode()))
+        return report
