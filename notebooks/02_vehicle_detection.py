@@ -46,7 +46,7 @@ SIZE = (640, 640) if FULL else (128, 416)  # (H, W), multiples of 32
 MODELS = ("yolov5s", "yolov5s-cbam-tr") if FULL else ("yolov5n-cbam-tr",)  # the proposed detector
 WIDTH = None if FULL else 0.125  # a CPU-sized width multiple (yolov5n: 0.25)
 N_TRAIN, N_VAL = (2250, 750) if FULL else (256, 64)  # the thesis: a 3:1 split of 3,000 frames
-STEPS = 150 * (N_TRAIN // 16) if FULL else 600
+STEPS = 150 * (N_TRAIN // 16) if FULL else 1000
 LR = 1e-4 if FULL else 3e-3  # the thesis' Adam rate; a larger one for the short CPU run
 SCHEDULE = dict() if FULL else dict(lr_schedule="cosine", warmup_steps=STEPS // 10, final_lr_ratio=0.05)
 BATCH = 16 if FULL else 8
@@ -240,7 +240,7 @@ print(f"{len(batch['targets'])} boxes: {without} positives from the centre cells
 #
 # The thesis trains with Adam, learning rate $10^{-4}$, batch 16 for 150 epochs (§4.1.3). On
 # two CPU cores we train the proposed YOLOv5-CBAM-Transformer at width 0.125 (half of
-# yolov5n) for only 600 steps of batch 8 with a larger rate (warmed up over the first 60
+# yolov5n) for only 1000 steps of batch 8 with a larger rate (warmed up over the first 100
 # steps and decayed along a cosine, the shape of YOLOv5's one-cycle schedule), which is what the CPU
 # allowed when this page was executed; `FULL = True` restores the thesis' settings and
 # trains yolov5s and yolov5s-cbam-tr.
@@ -277,7 +277,7 @@ for name, r in results.items():
 best = max(r["map50"] for r in results.values())
 losses = [r["loss"] for r in runs[MODELS[-1]].history if "loss" in r]
 assert losses[-1] < losses[0], "training must lower the loss"
-assert best >= 0.7, "the chapter's detector must reach its mAP@0.5 floor on held-out frames"
+assert best >= 0.8, "the chapter's detector must reach its mAP@0.5 floor on held-out frames"
 
 # %%
 _ = viz_detection.plot_pr_curves({name: r["pr_curves"][0] for name, r in results.items()})
@@ -372,7 +372,7 @@ _ = viz_detection.plot_ablation(rows)
 # | | thesis (Table 4.7, Auckland, 150 epochs, K80) | ours (this notebook, SynthRoad, CPU) |
 # |---|---|---|
 # | data | 2,250 training / 750 test real frames | SynthRoad frames at 128 × 416 (see above) |
-# | budget | 150 epochs, batch 16, Adam 1e-4 | 600 steps (about 19 epochs of 256 frames), batch 8, Adam 3e-3 with warm-up and cosine decay |
+# | budget | 150 epochs, batch 16, Adam 1e-4 | 1000 steps (about 31 epochs of 256 frames), batch 8, Adam 3e-3 with warm-up and cosine decay |
 # | models | yolov5s-sized | width 0.125 (≈ 0.5 M parameters) |
 #
 # The printed table above puts every number side by side. Our mAPs are lower than the
