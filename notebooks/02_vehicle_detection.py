@@ -352,21 +352,39 @@ if report is not smoke:
 
 # %%
 rows = ablation.summary_rows(report)
-print(f"{'method':<34}{'thesis mAP50':>13}{'thesis 50:95':>13}{'ours mAP50':>15}{'ours 50:95':>15}"
+print("thesis: Auckland frames, K80 GPU, FPS at batch 16; ours: SynthRoad, this CPU, FPS of one image at "
+      f"{cfg['image_size'][0]} x {cfg['image_size'][1]}")
+print(f"{'method':<34}{'thesis mAP50':>13}{'50:95':>7}{'FPS':>5}{'ours mAP50':>15}{'ours 50:95':>15}{'FPS':>6}"
       f"{'Δ50 vs YOLOv5':>16}")
 for name in ("SSD", "YOLOv4"):
-    print(f"{name:<34}{ablation.THESIS_TABLE_4_7[name][0]:>13.2f}{ablation.THESIS_TABLE_4_7[name][1]:>13.2f}"
-          f"{'not re-implemented':>30}")
+    print(f"{name:<34}{ablation.THESIS_TABLE_4_7[name][0]:>13.2f}{ablation.THESIS_TABLE_4_7[name][1]:>7.2f}"
+          f"{ablation.THESIS_TABLE_4_7[name][2]:>5}{'not re-implemented':>30}")
 for r in rows:
     thesis = ablation.THESIS_TABLE_4_7.get(r["thesis_name"], (float("nan"),) * 3)
     delta = f"{r['delta_map50']:+.3f}±{r['delta_map50_std']:.3f}" if r["variant"] else ""
-    print(f"{r['thesis_name']:<34}{thesis[0]:>13.2f}{thesis[1]:>13.2f}"
-          f"{r['map50']:>9.3f}±{r['map50_std']:.3f}{r['map50_95']:>9.3f}±{r['map50_95_std']:.3f}{delta:>16}")
+    print(f"{r['thesis_name']:<34}{thesis[0]:>13.2f}{thesis[1]:>7.2f}{thesis[2]:>5.0f}"
+          f"{r['map50']:>9.3f}±{r['map50_std']:.3f}{r['map50_95']:>9.3f}±{r['map50_95_std']:.3f}{r['fps']:>6.0f}"
+          f"{delta:>16}")
+print("\nΔ mAP@0.5, paired with plain YOLOv5 of the same seed:")
+for r in rows[1:]:
+    if not np.isfinite(r["delta_map50_std"]):
+        print(f"  {r['thesis_name']:<34} one seed: no spread to compare with")
+        continue
+    beyond = abs(r["delta_map50"]) > 2 * r["delta_map50_std"]
+    print(f"  {r['thesis_name']:<34} {r['delta_map50']:+.3f} ± {r['delta_map50_std']:.3f}: "
+          f"{'larger' if beyond else 'not larger'} than twice its spread over seeds")
 
 # %%
 _ = viz_detection.plot_ablation(rows)
 
 # %% [markdown]
+# The FPS columns do not compare: the thesis times a K80 at batch 16, we time one image on a
+# CPU core, where the attention modules' small kernels cost more than their FLOPs suggest.
+# With two seeds the spread is a rough guide, but it is the only honest one: the thesis'
+# gaps between its variants (about 1 point of mAP@0.5) are far smaller than what a change of
+# seed does to a detector trained for minutes, and the verdicts above say which of our
+# differences stand out of that noise.
+#
 # ## Results beside the thesis
 #
 # | | thesis (Table 4.7, Auckland, 150 epochs, K80) | ours (this notebook, SynthRoad, CPU) |

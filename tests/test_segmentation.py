@@ -1,6 +1,7 @@
 """Chapter 1: capsule layers (Eq. 2.7–2.9, 3.3–3.6), the five segmentation models, their
 losses (Eq. 2.10), IoU metrics (Eq. 3.36) cross-checked against torchmetrics and an
 independent count, the data glue and the ``segment`` command."""
+import dataclasses
 import json
 
 import numpy as np
@@ -9,7 +10,8 @@ import torch
 from torchmetrics.classification import MulticlassJaccardIndex
 
 from thesislib import cli, losses, metrics, models, utils
-from thesislib.data.segmentation import Augment, SegmentationDataset, camvid_segmentation, synthroad_segmentation
+from thesislib.data.segmentation import (Augment, SegmentationDataset, camvid_segmentation, scale_image,
+                                         synthroad_segmentation)
 from thesislib.engine import TrainConfig
 from thesislib.models.capsule_layers import ConvCapsule, dynamic_routing, psquash, squash, vs_routing
 from thesislib.tasks import segmentation as task
@@ -242,6 +244,24 @@ def test_synthroad_dataset_scaling_and_augment_determinism():
     assert set(torch.unique(y1).tolist()) <= set(range(6)) | {255}
     plain = data.with_augment(None)[0][0]
     assert torch.allclose(plain, torch.from_numpy(data.images[0].transpose(2, 0, 1) / 127.5 - 1).float(), atol=1e-6)
+
+
+def test_augment_crop_is_a_window_of_the_same_augmentation():
+    data = synthroad_segmentation(1, (32, 48))
+    frame, label = scale_image(data.images[0]), data.labels[0]
+    for augment in (Augment(), Augment(elastic_alpha=0.0)):
+        torch.manual_seed(5)
+        whole_x, whole_y = augment(frame, label)
+        torch.manual_seed(5)
+        crop_x, crop_y = dataclasses.replace(augment, crop=(16, 24))(frame, label)
+        torch.manual_seed(5)
+        u = torch.rand(9).tolist()
+        top, left = int(u[7] * 17), int(u[8] * 25)
+        assert crop_x.shape == (16, 24, 3) and crop_y.shape == (16, 24)
+        np.testing.assert_allclose(crop_x, whole_x[top:top + 16, left:left + 24], atol=1e-5)
+        assert np.array_equal(crop_y, whole_y[top:top + 16, left:left + 24])
+    with pytest.raises(ValueError, match="larger than the 32 x 48 frame"):
+        Augment(crop=(64, 64))(frame, label)
 
 
 def test_dataset_rejects_bad_labels_and_camvid_maps_six_classes():

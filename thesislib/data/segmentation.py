@@ -62,6 +62,9 @@ class Augment:
         intensity_shift: Largest added offset in the [-1, 1] scale.
         intensity_scale: Contrast factor range.
         flip: Probability of a horizontal flip (not in the thesis; 0 by default).
+        crop: ``(h, w)``: return a random window of that size of the augmented frame (not in
+            the thesis): fully convolutional models train on crops at a quarter of the cost
+            and are evaluated on whole frames at the same scale. ``None``: the whole frame.
     Pixels moved in from outside the frame are 0 (mid grey) with label 255 (ignore).
     """
 
@@ -73,10 +76,13 @@ class Augment:
     intensity_shift: float = 0.1
     intensity_scale: tuple[float, float] = (0.9, 1.1)
     flip: float = 0.0
+    crop: tuple[int, int] | None = None
 
     def __call__(self, image: np.ndarray, label: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``image [H, W, 3]`` float32 in [-1, 1], ``label [H, W]`` uint8 → augmented copies."""
         h, w = label.shape
+        if self.crop is not None and (self.crop[0] > h or self.crop[1] > w):
+            raise ValueError(f"Augment.crop {tuple(self.crop)} is larger than the {h} x {w} frame")
         u = torch.rand(9).tolist()  # the global torch RNG: seeded and checkpointed by the engine
         seed = int(torch.randint(0, 2 ** 31 - 1, (1,)))
         angle = (2 * u[0] - 1) * self.rotate
@@ -87,7 +93,10 @@ class Augment:
             matrix = matrix @ np.array([[-1, 0, w - 1], [0, 1, 0], [0, 0, 1]], dtype=np.float64)
         # Where each output pixel samples from: the inverse affine map plus a smooth random field.
         inverse = cv2.invertAffineTransform(matrix)
-        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+        # Only the output window is sampled: a crop costs its own pixels, not the frame's.
+        ch, cw = self.crop if self.crop is not None else (h, w)
+        top, left = int(u[7] * (h - ch + 1)), int(u[8] * (w - cw + 1))
+        ys, xs = np.mgrid[top:top + ch, left:left + cw].astype(np.float32)
         map_x = inverse[0, 0] * xs + inverse[0, 1] * ys + inverse[0, 2]
         map_y = inverse[1, 0] * xs + inverse[1, 1] * ys + inverse[1, 2]
         if self.elastic_alpha > 0:
@@ -95,6 +104,7 @@ class Augment:
             field = rng.uniform(-1, 1, (2, h, w)).astype(np.float32)
             field = np.stack([cv2.GaussianBlur(f, (0, 0), self.elastic_sigma) for f in field])
             field *= self.elastic_alpha / max(np.abs(field).max(), 1e-6)
+            field = field[:, top:top + ch, left:left + cw]
             map_x, map_y = map_x + field[0], map_y + field[1]
         map_x, map_y = map_x.astype(np.float32), map_y.astype(np.float32)
         image = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)

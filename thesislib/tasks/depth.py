@@ -118,6 +118,7 @@ class DepthRun:
     Attributes:
         model: registry name. size: network input (H, W), multiples of 32.
         max_steps, batch_size, lr: optimisation (Adam).
+        lr_schedule, warmup_steps, final_lr_ratio: the rate's curve (``engine.TrainConfig``).
         seed: weights and data order. eval_every: steps between held-out evaluations (0: end).
         checkpoint_dir: where the engine writes checkpoints (None: nowhere); a finished run
             there is loaded instead of retrained.
@@ -128,6 +129,9 @@ class DepthRun:
     max_steps: int = 400
     batch_size: int = 4
     lr: float = 2e-3
+    lr_schedule: str = "constant"
+    warmup_steps: int = 0
+    final_lr_ratio: float = 0.05
     seed: int = 0
     eval_every: int = 0
     checkpoint_dir: str | None = None
@@ -158,6 +162,8 @@ def train(run: DepthRun, train_set: Dataset, test_set: Dataset | None = None
         return evaluate(m, test_set)[0]
 
     config = TrainConfig(max_steps=run.max_steps, batch_size=run.batch_size, lr=run.lr,
+                         lr_schedule=run.lr_schedule, warmup_steps=run.warmup_steps,
+                         final_lr_ratio=run.final_lr_ratio,
                          optimizer="adam", seed=run.seed, eval_every=run.eval_every,
                          # a history row at every evaluation carries its training loss
                          log_every=math.gcd(run.eval_every or run.max_steps, 10), checkpoint_dir=run.checkpoint_dir,
