@@ -37,9 +37,10 @@
 # (§3.1.1, Table 4.1): 900 training frames of 128 x 128, Adadelta at learning rate 1, batch 1.
 FULL = False
 SEED = 0
-SIZE = 128 if FULL else 32  # square input side; the thesis resizes to 128 x 128
+SIZE = 128  # square frame side; the thesis resizes to 128 x 128
+CROP = None if FULL else 64  # the CPU run trains on random 64 x 64 windows and tests on whole frames
 N_TRAIN, N_TEST = (900, 300) if FULL else (96, 32)  # the thesis splits 1,200 frames 3 : 1
-STEPS = 30000 if FULL else 200
+STEPS = 30000 if FULL else 300
 BATCH = 1 if FULL else 4
 OPTIMIZER, LR = ("adadelta", 1.0) if FULL else ("adam", 1e-2)
 CAMVID_ROOT = None  # None: the bundled CamVid subset (or $THESISLIB_CAMVID_ROOT)
@@ -65,9 +66,9 @@ from thesislib.models.capsule_layers import dynamic_routing, psquash, squash, vs
 from thesislib.tasks import segmentation as task
 
 utils.seed_everything(SEED)
-# One thread: these small tensors gain little from two, and on a shared machine two
-# threads waiting on each other made every step several times slower (measured).
-utils.set_deterministic(True, threads=1)
+# Two threads: on two idle cores they train the capsule network about 1.6 times faster than
+# one (measured); on a machine shared with other jobs, one thread can be the faster choice.
+utils.set_deterministic(True, threads=2)
 
 # %% [markdown]
 # ## Data: SynthRoad at the thesis' resolution convention
@@ -80,7 +81,8 @@ utils.set_deterministic(True, threads=1)
 # classes. Train and test frames are different scenes.
 
 # %%
-train_set = synthroad_segmentation(N_TRAIN, (SIZE, SIZE), seed=SEED, augment=Augment())
+train_set = synthroad_segmentation(N_TRAIN, (SIZE, SIZE), seed=SEED,
+                                   augment=Augment(crop=None if CROP is None else (CROP, CROP)))
 test_set = synthroad_segmentation(N_TEST, (SIZE, SIZE), seed=SEED, start=N_TRAIN)
 counts = np.bincount(test_set.labels.ravel(), minlength=256)
 shares = {c: counts[k] / counts.sum() for k, c in enumerate(SEMANTIC_CLASSES)}
@@ -219,16 +221,18 @@ print("output of segcaps-pa for", list(x.shape), "->", list(models.create("segca
 # $m^+ = 0.9$, $m^- = 0.1$, $\lambda = 0.5$, per pixel), U-Net and SegNet with pixel-wise
 # softmax cross-entropy. Every model gets the same steps, batch, data order and
 # augmentation. The thesis trains with Adadelta at learning rate 1 for 30,000 iterations;
-# in our 200-step CPU budget Adadelta leaves every model far from converged, so the short
-# run uses Adam (`FULL = True` restores the thesis' optimiser). The test set is evaluated
-# every 10 steps for the curves below.
+# in our short CPU budget Adadelta leaves every model far from converged, so the short run
+# uses Adam (`FULL = True` restores the thesis' optimiser). Every model is fully
+# convolutional, so the CPU run trains on random 64 × 64 windows of the 128 × 128 frames (a
+# quarter of the cost per step, the same scale) and is tested on whole 128 × 128 frames.
+# The test set is evaluated three times during training for the curves below.
 
 # %%
 histories, trained = {}, {}
 start = time.perf_counter()
 for name in names:
     config = TrainConfig(max_steps=STEPS, batch_size=BATCH, lr=LR, optimizer=OPTIMIZER, seed=SEED,
-                         eval_every=max(STEPS // 6, 1), log_every=10)
+                         eval_every=max(STEPS // 3, 1), log_every=10)
     trained[name], histories[name] = task.train(name, train_set, test_set, config)
 print(f"trained five models in {time.perf_counter() - start:.0f} s wall")
 
@@ -245,7 +249,7 @@ for name in names:
 # $\mathrm{IoU} = TP / (TP + FP + FN)$ per class over the whole test set (a streamed
 # confusion matrix), and the mean over classes (a class absent from both prediction and
 # ground truth would be left out). The thesis' numbers are for its Auckland dataset at
-# 128 × 128 after 30,000 iterations; ours for SynthRoad at the size above after 200 steps.
+# 128 × 128 after 30,000 iterations; ours for SynthRoad at 128 × 128 after the short run above.
 # They show the same metric, not the same experiment.
 
 # %%
@@ -281,8 +285,9 @@ fig = vs.show_predictions([vs.image_from_tensor(im) for im in x], [test_set[i][1
 # One run per model cannot tell a real difference from luck: the seed alone changes the
 # initial weights, data order and augmentation. The ablation script trains every model at two
 # sizes (32 × 32 and 64 × 64, standing in for the thesis' 512 and 1024: twice the side, as
-# there) with three seeds each, the same budget as above, and writes `results/segmentation_ablation.json` with its command,
-# versions and machine. Regenerate it with
+# there) with three seeds each, at its own budget (printed below: whole frames, no crops), and
+# writes `results/segmentation_ablation.json` with its command, versions and machine.
+# Regenerate it with
 #
 # ```
 # python -m thesislib segment ablation --out results/segmentation_ablation.json

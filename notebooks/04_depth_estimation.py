@@ -39,10 +39,12 @@ KITTI_ROOT = None  # e.g. "/data/kitti_depth"; None: SynthRoad for training, the
 SIZE = (320, 1024) if FULL else (64, 224)  # (H, W), multiples of 32, KITTI's aspect ratio
 # "+skips": the Swin decoder also takes the encoder's stride-16/8/4 features (see below)
 MODELS = ("swin-depth-t+skips", "densedepth-169") if FULL else ("swin-depth-n+skips", "densedepth-n")
-N_TRAIN, N_TEST = (3500, 1500) if FULL else (200, 30)
-STEPS = 30 * 3500 if FULL else 400
+N_TRAIN, N_TEST = (3500, 1500) if FULL else (800, 30)
+STEPS = 30 * 3500 if FULL else 2400
 BATCH, LR = (1, 1e-4) if FULL else (4, 2e-3)
-EVAL_EVERY = 3500 * 5 if FULL else 100  # the Table 4.5 sweep: scores at several budgets
+# The thesis names no schedule; the CPU run warms up over 5 % of the steps, then decays along a cosine.
+SCHEDULE = dict() if FULL else dict(lr_schedule="cosine", warmup_steps=STEPS // 20, final_lr_ratio=0.05)
+EVAL_EVERY = 3500 * 5 if FULL else 600  # the Table 4.5 sweep: scores at several budgets
 LOSS = "log_l1"
 
 # %%
@@ -122,7 +124,7 @@ del reference, ours
 # LeakyReLU(0.2) each. Both predict at half resolution; depth in metres is
 # $d = d_{min} + (d_{max} - d_{min})\,\sigma(z)$ with $d_{max} = 80$ m, the evaluation cap.
 #
-# This notebook trains the Swin model *with* skips: trained from scratch for a few hundred
+# This notebook trains the Swin model *with* skips: trained from scratch for a few thousand
 # steps, the plain stack must rebuild a 64×224 map from 2×7 tokens and learns more slowly
 # (the results file below compares both over three seeds).
 
@@ -166,13 +168,16 @@ fig = viz_depth.show_depth_comparison(test_set.rgb(0), example["depth"][0].numpy
 # Both networks train here with an L1 on log depth, $\frac{1}{N}\sum_i |\log d_i^* - \log d_i|$,
 # which charges an error by its ratio, as abs_rel and δ score it (in short trial runs from
 # scratch it learned no slower than DenseDepth's loss), on the same frames in the same
-# order, from the same seed. A larger learning rate than the thesis' makes up for the short run.
+# order, from the same seed. A larger learning rate than the thesis', warmed up and decayed
+# along a cosine, makes up for the short run. An earlier version of this page trained for
+# 400 steps on 200 frames at a constant rate and left the Swin model near abs_rel 0.5 on
+# held-out frames; the 800 frames and 2,400 steps here are what reaching 0.15 took.
 
 # %%
 histories, trained, seconds = {}, {}, {}
 for name in MODELS:
     run = task.labelled_run(name, size=SIZE, max_steps=STEPS, batch_size=BATCH, lr=LR, seed=SEED,
-                            eval_every=EVAL_EVERY, loss=LOSS)
+                            eval_every=EVAL_EVERY, loss=LOSS, **SCHEDULE)
     trained[name], histories[name], seconds[name] = task.train(run, train_set, test_set)
     print(f"{name}: trained in {seconds[name]:.0f} s wall, final training loss {histories[name][-1]['loss']:.3f}")
 fig = viz_depth.show_training_curves(histories, keys=("loss", "eval_abs_rel"))
@@ -197,8 +202,8 @@ scores = {name: task.evaluate(trained[name], test_set) for name in MODELS}
 print(f"{'held-out SynthRoad':<20}" + "".join(f"{k:>9}" for k in DEPTH_METRICS))
 for name, (means, acc) in scores.items():
     print(f"{name:<20}" + "".join(f"{means[k]:9.3f}" for k in DEPTH_METRICS))
-# The floor this budget reaches (the chapter aimed at 0.15; see the summary for why not)
-FLOOR = 0.15 if FULL else 0.5
+# The chapter's floor, on held-out SynthRoad frames (and the thesis' scale of result on KITTI)
+FLOOR = 0.15
 swin_abs_rel = scores[MODELS[0]][0]["abs_rel"]
 assert swin_abs_rel <= FLOOR, f"the Swin model's abs_rel {swin_abs_rel:.3f} is above the floor {FLOOR}"
 
@@ -220,10 +225,11 @@ for name, history in histories.items():
 #
 # One run per model cannot tell a real difference from the luck of the seed. The ablation
 # script trains the Swin model without and with encoder skips and the small DenseDepth with
-# three seeds each on the same frames, records the held-out scores every 100 steps, and
-# writes them with the command, versions and machine to `results/depth_ablation.json`.
-# Regenerate it with `python -m thesislib depth ablation --out results/depth_ablation.json`
-# (about 20 minutes on one busy core). Mean ± standard deviation over the seeds:
+# three seeds each on the same frames with this page's budget, records the held-out scores
+# every 600 steps, and writes them with the command, versions and machine to
+# `results/depth_ablation.json`. Regenerate it with
+# `python -m thesislib depth ablation --out results/depth_ablation.json` (about 20 minutes on
+# two idle cores). Mean ± standard deviation over the seeds:
 
 # %%
 ablation = json.loads(Path("../results/depth_ablation.json").read_text())
@@ -282,7 +288,7 @@ fig = viz_depth.show_errors_by_class({n: {c: e[c]["abs_rel"] for c in classes} f
 # Velodyne scan we project into the camera (`kitti.lidar_to_depth`, about 4 %). Both are
 # scored as the KITTI literature does: Garg crop, ground truth below 80 m, the prediction
 # up-sampled to the full 375×1242 frame. Our networks never saw a real image: they learned
-# from a few hundred SynthRoad scenes. With three and six frames, the numbers say how far the
+# from 800 SynthRoad scenes. With three and six frames, the numbers say how far the
 # synthetic road is from the real one, not how good the architectures are.
 
 # %%
@@ -314,7 +320,7 @@ fig = viz_depth.show_depth_comparison(real.rgb(0), item["depth"][0].numpy(), pre
 # ## Results beside the thesis
 #
 # Table 4.6 of the thesis (KITTI, 3,500 training frames at 320×1024, 30 epochs, a GPU) next
-# to ours (SynthRoad, a few hundred frames at 64×224, a few hundred steps, a CPU). For scale,
+# to ours (SynthRoad, 800 frames at 64×224, 2,400 steps of batch 4, a CPU). For scale,
 # the published KITTI Eigen-split rows of DenseDepth {cite}`alhashim2018densedepth` (its
 # paper's Table 3, pretrained DenseNet-169) and of NeWCRFs {cite}`yuan2022newcrfs` (Swin-L
 # encoder, the released model's row in its README), quoted, not reproduced.
@@ -338,24 +344,24 @@ for label, values in rows.items():
 # * The Swin encoder is the reference architecture: timm's Swin-T weights load name by name
 #   and give the same features and logits, with 28,288,354 parameters; `densedepth-169`
 #   has 42,657,689, DenseDepth's "about 42.6 M".
-# * Trained from scratch on SynthRoad with the same small budget, loss, frames and seed, the
-#   CPU-sized networks get the road best and vehicles and traffic signs worst (the
-#   per-class table); on the thin objects of Figs. 5.10–5.12, trees and signs, the Swin
-#   model is not the sharper one here. Neither comes near the thesis' KITTI numbers, and the Swin model's
-#   held-out abs_rel stays far above the 0.15 this chapter aimed for: the thesis trained
-#   for 30 epochs of 3,500 real frames at 320×1024 on a GPU, with an ImageNet-pretrained
-#   DenseNet (and most likely a pretrained Swin; the thesis does not say), ours for
-#   minutes on a CPU from random weights.
+# * Trained from scratch on SynthRoad with the same budget, loss, frames and seed (2,400
+#   steps of batch 4 on 800 frames, about two minutes each on two cores), the Swin model
+#   reaches the chapter's floor of abs_rel 0.15 on held-out frames with this page's seed
+#   (asserted); over the three seeds of the results file its mean is just above it, so the
+#   floor holds for this run, not for every seed. Both networks get the road best and
+#   vehicles and traffic signs worst (the per-class table); on the thin objects of
+#   Figs. 5.10–5.12, trees and signs, the Swin model is not the sharper one here.
 # * At this scale the ranking is the opposite of Table 4.6: the small DenseDepth, a CNN
-#   whose convolutions build in locality, learns faster than the Swin model, in every seed
-#   of the results file. Encoder skips help the Swin decoder here. Transformers are known
-#   to need more data or pretraining than CNNs; the thesis' claim is about the pretrained,
-#   full-size regime, which this notebook cannot reach on a CPU.
-# * On the real KITTI samples the errors are of the same order as on held-out SynthRoad
-#   (some scores even look better: those frames probably hold more road and fewer near
-#   vehicles),
-#   and far from the thesis' 0.117. The ground-plane geometry of SynthRoad's KITTI-like
-#   camera transfers; the look of real objects does not. Median scaling removes a good
-#   part of the Swin model's error, so much of it is scale. Set `FULL = True` and `KITTI_ROOT` (or run `python -m
+#   whose convolutions build in locality, is ahead of the Swin model at every evaluated
+#   budget in the results file, by more than the spread over seeds. Encoder skips matter
+#   far more to the Swin decoder than any other choice we measured: without them (the
+#   decoder as §3.1.2 draws it) it stays near 0.3. Transformers are known to need more
+#   data or pretraining than CNNs; the thesis' claim is about the pretrained, full-size
+#   regime, which this notebook cannot reach on a CPU.
+# * On the real KITTI samples both models do worse than on held-out SynthRoad and far worse
+#   than the thesis' 0.117. Median scaling does not rescue the Swin model there (the
+#   median-scaled rows), so its error on real frames is one of layout, not of a global
+#   scale: the ground-plane geometry of SynthRoad's KITTI-like camera transfers, the look
+#   of real objects does not. Set `FULL = True` and `KITTI_ROOT` (or run `python -m
 #   thesislib depth train --data PATH size=[320,1024] batch_size=1 lr=1e-4`) to train on
 #   real data at the thesis' settings.

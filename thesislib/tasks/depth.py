@@ -178,20 +178,23 @@ def train(run: DepthRun, train_set: Dataset, test_set: Dataset | None = None
 
 
 def run_ablation(out: str | Path, models_: tuple[str, ...] = ("swin-depth-n", "swin-depth-n+skips", "densedepth-n"),
-                 seeds: tuple[int, ...] = (0, 1, 2), max_steps: int = 400, eval_every: int = 100,
-                 size: tuple[int, int] = (64, 224), n_train: int = 200, n_test: int = 30,
-                 batch_size: int = 4, lr: float = 2e-3, loss: str = "log_l1",
-                 command: str | None = None) -> dict[str, Any]:
+                 seeds: tuple[int, ...] = (0, 1, 2), max_steps: int = 2400, eval_every: int = 600,
+                 size: tuple[int, int] = (64, 224), n_train: int = 800, n_test: int = 30,
+                 batch_size: int = 4, lr: float = 2e-3, loss: str = "log_l1", lr_schedule: str = "cosine",
+                 warmup_steps: int | None = None, command: str | None = None) -> dict[str, Any]:
     """Train every model with every seed on the same SynthRoad frames, evaluating the
     held-out frames every ``eval_every`` steps (the Table 4.5 "epochs" sweep at our scale),
     and write a JSON results file with the command, seeds, versions and machine.
-    A name ending in ``+skips`` is the Swin model with encoder skips in its decoder."""
+    A name ending in ``+skips`` is the Swin model with encoder skips in its decoder.
+    The defaults are the notebook's CPU run (``warmup_steps=None``: 5 % of ``max_steps``)."""
+    warmup_steps = max_steps // 20 if warmup_steps is None else warmup_steps
     train_set, test_set = synthroad_splits(size, n_train, n_test)
     rows = []
     for label in models_:
         for seed in seeds:
             run = labelled_run(label, size=size, max_steps=max_steps, batch_size=batch_size, lr=lr,
-                               seed=seed, eval_every=eval_every, progress=False, loss=loss)
+                               seed=seed, eval_every=eval_every, progress=False, loss=loss,
+                               lr_schedule=lr_schedule, warmup_steps=warmup_steps)
             model, history, seconds = train(run, train_set, test_set)
             for row in history:
                 if "eval_abs_rel" in row:
@@ -205,7 +208,8 @@ def run_ablation(out: str | Path, models_: tuple[str, ...] = ("swin-depth-n", "s
         "command": command or " ".join([Path(sys.executable).name, "-m", "thesislib"] + sys.argv[1:]),
         "settings": dict(models=list(models_), seeds=list(seeds), max_steps=max_steps,
                          eval_every=eval_every, size=list(size), n_train=n_train, n_test=n_test,
-                         batch_size=batch_size, lr=lr, loss=loss, data="SynthRoad(seed=0)",
+                         batch_size=batch_size, lr=lr, lr_schedule=lr_schedule, warmup_steps=warmup_steps,
+                         loss=loss, data="SynthRoad(seed=0)",
                          protocol=dict(min_depth=1e-3, max_depth=80.0, crop=None)),
         "parameters": {label: utils.count_parameters(models.create(label.partition("+")[0],
                                                                     **({"skips": True} if "+skips" in label else {})))

@@ -37,9 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("results/depth_ablation.json"))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--models", nargs="+", default=["swin-depth-n", "swin-depth-n+skips", "densedepth-n"])
-    parser.add_argument("--steps", type=int, default=400, help="ablation: steps per run")
-    parser.add_argument("--eval-every", type=int, default=100, help="ablation: steps between evaluations")
-    parser.add_argument("--n-train", type=int, default=200)
+    parser.add_argument("--steps", type=int, default=2400, help="ablation: steps per run")
+    parser.add_argument("--eval-every", type=int, default=600, help="ablation: steps between evaluations")
+    parser.add_argument("--n-train", type=int, default=800)
     parser.add_argument("--n-test", type=int, default=30)
     add_config_arguments(parser)
 
