@@ -47,7 +47,8 @@ SIAM_STEPS, SIAM_BATCH = (20000, 16) if FULL else (40, 16)
 SIAM_LR = 1e-4 if FULL else 2e-3  # the thesis' Adam rate; a larger one for the short CPU run
 DETECTORS = ("yolov5s-cbam-tr", "yolov5s-cbam") if FULL else ("yolov5n-cbam-tr", "yolov5n-cbam")
 DET_WIDTH = None if FULL else 0.125  # a CPU-sized width multiple
-DET_STEPS, DET_LR, N_DET_TRAIN = (150 * 140, 1e-4, 2250) if FULL else (450, 3e-3, 256)
+DET_STEPS, DET_LR, N_DET_TRAIN = (150 * 140, 1e-4, 2250) if FULL else (800, 3e-3, 256)
+CONF_GRID = (0.3, 0.4, 0.5, 0.6, 0.7)  # detector thresholds tried on the training drives
 DET_SCHEDULE = dict() if FULL else dict(lr_schedule="cosine", warmup_steps=DET_STEPS // 10, final_lr_ratio=0.05)
 N_TRAIN_DRIVES, N_TEST_DRIVES, DRIVE_FRAMES = (40, 10, 100) if FULL else (3, 2, 40)
 
@@ -320,6 +321,9 @@ _ = viz_tracking.plot_ope_curves(results_ope)
 # through the KITTI reader: the proposed YOLOv5-CBAM-Transformer and, for the third row of
 # Table 4.8, YOLOv5-CBAM without the Transformer, both at a CPU width, for `DET_STEPS` steps
 # with notebook 02's warm-up and cosine decay (few: what a 5-minute page on two cores allows).
+# A detector's confidence threshold sets its trade between misses and false alarms, and the
+# best one for tracking is not the best for mAP: each detector's threshold is chosen by the
+# MOTA it gives on the *training* drives (association only), never on the reported ones.
 
 # %%
 synth = SynthRoad(seed=SEED, size=SIZE)
@@ -331,7 +335,8 @@ det_val = DetectionDataset(workdir / "val", SIZE, **moderate)
 det_config = dataclasses.replace(detection_task.THESIS_TRAIN, max_steps=DET_STEPS, lr=DET_LR, batch_size=8, **DET_SCHEDULE,
                                  seed=SEED, log_every=max(DET_STEPS // 10, 1),
                                  device="cuda" if FULL and torch.cuda.is_available() else "cpu")
-detectors = {}
+detectors, conf = {}, {}
+train_truth = [task.frames_to_mot(drive, **evaluated) for drive in train_drives]
 for name in DETECTORS:
     start = time.perf_counter()
     run = detection_task.train_detector(name, det_train, det_config, **({} if DET_WIDTH is None else {"width": DET_WIDTH}))
@@ -340,6 +345,12 @@ for name in DETECTORS:
     r = detection_task.evaluate_detector(detectors[name], det_val)
     print(f"{name}: {utils.count_parameters(run.model):,} parameters, held-out mAP@0.5 {r['map50']:.3f}, "
           f"P {r['precision']:.3f}, R {r['recall']:.3f}")
+    # The operating point for tracking, chosen on the training drives (association only).
+    detector = task.ModelDetector(detectors[name], SIZE, conf_threshold=min(CONF_GRID))
+    on_train = [[detector(f.image) for f in d] for d in train_drives]
+    conf[name], motas = task.choose_conf_threshold(train_drives, on_train, train_truth, CONF_GRID)
+    print(f"{name}: MOTA on the training drives by threshold", {t: round(m, 3) for t, m in motas.items()},
+          f"-> {conf[name]}")
 
 # %% [markdown]
 # ## The multi-vehicle tracker (§3.1.3, Fig. 3.7)
@@ -361,7 +372,7 @@ for name in DETECTORS:
 detections = {"noisy ground truth": [task.noisy_detections([f.boxes for f in d], SIZE, seed=SEED + k)
                                      for k, d in enumerate(test_drives)]}
 for name, model in detectors.items():
-    detector = task.ModelDetector(model, SIZE, conf_threshold=0.4)
+    detector = task.ModelDetector(model, SIZE, conf_threshold=conf[name])
     detections[name] = [[detector(f.image) for f in d] for d in test_drives]
 gts, ignored = [g for g, _ in truth], [i for _, i in truth]
 rows_48, hyps = {}, {}
@@ -392,9 +403,10 @@ for name, r in rows_48.items():
     print(f"{'ours: ' + name:<58}{100 * r['MOTA']:>7.1f}{100 * r['MOTP']:>7.1f}{100 * r['MT'] / n:>6.1f}"
           f"{100 * r['ML'] / n:>6.1f}{r['FP']:>6}{r['FN']:>7}{r['FM']:>5}{r['IDSW']:>6}")
 print(f"{'DaSiamRPN rows':<58}{'not re-implemented (distractor-aware SiamRPN)':>50}")
-# the floor this page reaches: the tracker with detections of known quality; the detectors trained
-# for about a minute on a CPU reach less (MOTA about 0.5, see below), so their rows are reported, not asserted
+# the floors this page reaches: the tracker with detections of known quality, and with the chapter's
+# detector (trained for two minutes on a CPU; the issue's 0.7 is not reached with it, see below)
 assert rows_48["noisy ground truth + association only"]["MOTA"] >= 0.7, "MOTA floor on held-out drives"
+assert rows_48[f"{DETECTORS[0]} + SiamRPN + Hungarian"]["MOTA"] >= 0.65, "MOTA floor with the chapter's detector"
 
 # %% [markdown]
 # ## Real trajectories: KITTI tracking labels with noisy detections
@@ -468,7 +480,7 @@ Image(filename=str(gif))
 # The figure depends on the machine and its load; it is printed but not compared.
 
 # %%
-tracker = task.make_multitracker(task.ModelDetector(detectors[DETECTORS[0]], SIZE, conf_threshold=0.4), siamrpn)
+tracker = task.make_multitracker(task.ModelDetector(detectors[DETECTORS[0]], SIZE, conf_threshold=conf[DETECTORS[0]]), siamrpn)
 start = time.perf_counter()
 with torch.inference_mode():
     tracker.run([f.image for f in drive])
@@ -479,7 +491,7 @@ print(f"detector + SiamRPN + Hungarian, per frame: {1000 * (time.perf_counter() 
 #
 # | | thesis (Table 4.8, Auckland recordings, GPU) | ours (this notebook, SynthRoad, CPU) |
 # |---|---|---|
-# | detector | YOLOv5(-CBAM)-Transformer, 150 epochs on 2,250 frames | the same architectures at width 0.125, a few hundred steps on SynthRoad frames |
+# | detector | YOLOv5(-CBAM)-Transformer, 150 epochs on 2,250 frames | the same architectures at width 0.125, 800 steps on SynthRoad frames |
 # | tracker | SiamRPN (AlexNet) trained on tracking videos | SiamRPN at an eighth of its width with 111/175 crops, 40 steps on pairs from three drives |
 # | test data | the thesis' recordings (tens of thousands of boxes) | two held-out 40-frame drives at 128 × 416; KITTI labels with synthetic detections |
 #
@@ -487,10 +499,11 @@ print(f"detector + SiamRPN + Hungarian, per frame: {1000 * (time.perf_counter() 
 # drives are short, clean and rendered, and only vehicles of KITTI's moderate size are
 # evaluated, while the thesis tracks every vehicle in real traffic, where its MOTA is 38.9 %.
 # What limits our MOTA is the detector: a five-minute page on two cores allows
-# `DET_STEPS` = 450 training steps per detector (held-out mAP@0.5 about 0.7, printed above;
-# the thesis' detectors reach 0.98–0.99), and its misses and false alarms dominate the errors
-# of the detector rows (MOTA about 0.5), so the ≥ 0.7 MOTA floor the page asserts is reached
-# with the noisy ground-truth detections, not with these detectors. With `FULL = True`, or more
+# `DET_STEPS` = 800 training steps per detector (held-out mAP@0.5 about 0.8, printed above;
+# the thesis' detectors reach 0.98–0.99). At the threshold chosen on the training drives its
+# misses dominate the errors of the detector rows (the FN column), which stay just below the
+# MOTA of 0.7 this chapter aimed for (asserted: 0.65); the noisy ground-truth detections,
+# with a tenth of the boxes dropped, pass it. With `FULL = True`, or more
 # steps on a quiet machine, the detector rows are the ones to read. What the SiamRPN trained
 # for a minute adds is read off the rows with and without it, and its quality as a
 # single-object tracker off the precision and success plots beside the first-box baseline;

@@ -79,6 +79,18 @@ def test_noisy_detections_without_noise_are_the_ground_truth():
     assert 0 < np.abs(jittered[0][0] - boxes[0]).max() < 5
 
 
+def test_conf_threshold_is_chosen_by_mota_and_filters_like_the_detector():
+    drive = _square_drive(8)
+    truth = [task.frames_to_mot(drive)]
+    alarm = np.array([[150.0, 5.0, 170.0, 25.0]])  # a false alarm, scored 0.35, in every frame
+    detections = [[(np.concatenate([f.boxes, alarm]), np.array([0.8, 0.35])) for f in drive]]
+    kept = task.above_score(detections, 0.5)
+    assert all(len(b) == 1 and s.tolist() == [0.8] for b, s in kept[0])
+    best, motas = task.choose_conf_threshold([drive], detections, truth, (0.3, 0.5, 0.9))
+    assert best == 0.5 and motas[0.3] < motas[0.5] == 1.0 and motas[0.9] == 0.0  # 0.9 drops the vehicle too
+    assert task.choose_conf_threshold([drive], task.above_score(detections, 0.5), truth, (0.3, 0.5))[0] == 0.3
+
+
 def test_replay_detector_and_model_detector():
     replay = task.ReplayDetector([(np.ones((1, 4)), np.ones(1))])
     assert replay(None)[0].shape == (1, 4)

@@ -36,7 +36,7 @@ from thesislib.tracking.siamrpn_tracker import context_size, crop_square
 __all__ = ["THESIS_TABLE_4_8", "THESIS_TRAIN", "SiamPairDataset", "SiamRPNRun", "train_siamrpn", "siamrpn_loss_fn",
            "ModelDetector", "ReplayDetector", "noisy_detections", "frames_to_mot", "kitti_to_mot",
            "remove_ignored", "evaluate_tracking", "follow_single", "make_multitracker", "track_drives",
-           "StandStill"]
+           "above_score", "choose_conf_threshold", "StandStill"]
 
 #: Table 4.8 of the thesis (Auckland recordings): MOTA %, MOTP %, MT, ML (as printed; they read
 #: as percentages of the tracks), FP, FN, FM. IDSW is not reported.
@@ -317,6 +317,29 @@ def track_drives(drives, detections, siamrpn=None, **kwargs) -> list[np.ndarray]
         raise ValueError(f"need detections for each of the {len(drives)} drives, got {len(detections)}")
     return [make_multitracker(ReplayDetector(dets), siamrpn, **kwargs).run([f.image for f in drive])
             for drive, dets in zip(drives, detections)]
+
+
+def above_score(detections, threshold: float):
+    """Per drive, per frame ``(boxes, scores)``, keeping the detections scored >= ``threshold``.
+
+    Detections made once at a low threshold and filtered give what a higher threshold would
+    have given, since NMS only lets a box suppress boxes scored lower than itself."""
+    return [[(boxes[scores >= threshold], scores[scores >= threshold]) for boxes, scores in drive]
+            for drive in detections]
+
+
+def choose_conf_threshold(drives, detections, truth, thresholds: Sequence[float], siamrpn=None,
+                          **tracker_kwargs) -> tuple[float, dict[float, float]]:
+    """The detector's operating point for tracking: the threshold of ``thresholds`` whose
+    detections give the highest MOTA on ``drives`` with their ``truth`` (``(gt, ignored)``
+    per drive, as :func:`frames_to_mot` returns). Choose it on training drives, never on the
+    drives that are reported. ``detections`` must have been made at or below
+    ``min(thresholds)``. Returns ``(threshold, {threshold: MOTA})``; ties go to the lower one."""
+    motas = {}
+    for threshold in sorted(thresholds):
+        hyps = track_drives(drives, above_score(detections, threshold), siamrpn, **tracker_kwargs)
+        motas[threshold] = evaluate_tracking([g for g, _ in truth], hyps, [i for _, i in truth])["MOTA"]
+    return max(motas, key=lambda t: (motas[t], -t)), motas
 
 
 class StandStill:
