@@ -9,13 +9,40 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from thesislib import utils
 from thesislib.checkpoint import atomic_write
+from thesislib.engine import TrainConfig
 
-__all__ = ["AblationReport", "json_safe"]
+__all__ = ["AblationReport", "TrainingBudget", "json_safe"]
+
+
+@dataclass(frozen=True)
+class TrainingBudget:
+    """The budget every run of a YOLO ablation shares; the ablations' configs extend it.
+
+    Attributes:
+        steps, batch_size, optimizer, lr: optimisation, the same for every run.
+        lr_schedule, warmup_steps, final_lr_ratio: the rate's curve (``engine.TrainConfig``):
+            the detection chapter's warm-up and cosine decay.
+    """
+
+    steps: int = 400
+    batch_size: int = 8
+    optimizer: str = "adam"
+    lr: float = 3e-3
+    lr_schedule: str = "cosine"
+    warmup_steps: int = 40
+    final_lr_ratio: float = 0.05
+
+    def train_config(self, seed: int, progress: bool = False) -> TrainConfig:
+        """The engine config of one run; Adam's beta1 is YOLO's momentum 0.937."""
+        return TrainConfig(max_steps=self.steps, batch_size=self.batch_size, optimizer=self.optimizer, lr=self.lr,
+                           lr_schedule=self.lr_schedule, warmup_steps=self.warmup_steps,
+                           final_lr_ratio=self.final_lr_ratio, betas=(0.937, 0.999), seed=seed,
+                           progress=progress, log_every=max(self.steps // 10, 1))
 
 
 def json_safe(value):

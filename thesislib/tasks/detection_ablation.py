@@ -21,9 +21,8 @@ import torch
 from thesislib import utils
 from thesislib.data.detection import DetectionDataset
 from thesislib.data.synthetic import SynthRoad
-from thesislib.engine import TrainConfig
 from thesislib.metrics.detection import images_per_second
-from thesislib.tasks.ablation_report import AblationReport
+from thesislib.tasks.ablation_report import AblationReport, TrainingBudget
 from thesislib.tasks.detection import evaluate_detector, train_detector
 
 __all__ = ["AblationConfig", "THESIS_TABLE_4_7", "VARIANTS", "run_ablation", "summary_rows"]
@@ -42,16 +41,14 @@ VARIANTS = {"": "YOLOv5", "-ca": "YOLOv5-CA", "-ca-tr": "YOLOv5-CA-Transformer",
 
 
 @dataclass(frozen=True)
-class AblationConfig:
-    """One equal budget for all variants.
+class AblationConfig(TrainingBudget):
+    """One equal budget for all variants (the training fields: :class:`TrainingBudget`).
 
     Attributes:
         size_letter: the YOLOv5 size every variant is built at (``n`` fits a CPU).
         width: overrides the size's width multiple (0.125 = half of yolov5n; ``None``: keep it).
         variants: registry suffixes (keys of :data:`VARIANTS`).
         seeds: one run per seed and variant (weights, data order and flips follow it).
-        steps, batch_size, optimizer, lr: training budget, the same for every run.
-        lr_schedule, warmup_steps, final_lr_ratio: the rate's curve (``engine.TrainConfig``).
         image_size: ``(H, W)`` of the SynthRoad frames.
         train_frames, val_frames: SynthRoad frames (held-out ones come from other seeds' scenes).
     """
@@ -60,13 +57,6 @@ class AblationConfig:
     width: float | None = 0.125
     variants: tuple[str, ...] = tuple(VARIANTS)
     seeds: tuple[int, ...] = (0, 1)
-    steps: int = 400
-    batch_size: int = 8
-    optimizer: str = "adam"
-    lr: float = 3e-3
-    lr_schedule: str = "cosine"
-    warmup_steps: int = 40
-    final_lr_ratio: float = 0.05
     image_size: tuple[int, int] = (128, 416)
     train_frames: int = 256
     val_frames: int = 64
@@ -103,12 +93,8 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
             for seed in cfg.seeds:
                 if report.done(variant=suffix, seed=seed):
                     continue
-                train_cfg = TrainConfig(max_steps=cfg.steps, batch_size=cfg.batch_size, optimizer=cfg.optimizer,
-                                        lr=cfg.lr, lr_schedule=cfg.lr_schedule, warmup_steps=cfg.warmup_steps,
-                                        final_lr_ratio=cfg.final_lr_ratio, betas=(0.937, 0.999), seed=seed,
-                                        progress=progress, log_every=max(cfg.steps // 10, 1))
                 start = time.perf_counter()
-                run = train_detector(name, train_set, train_cfg, **({} if cfg.width is None else {"width": cfg.width}))
+                run = train_detector(name, train_set, cfg.train_config(seed, progress), **({} if cfg.width is None else {"width": cfg.width}))
                 seconds = time.perf_counter() - start
                 metrics = evaluate_detector(run.model, val_set)
                 torch.manual_seed(seed)

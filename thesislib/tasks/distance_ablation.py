@@ -22,9 +22,8 @@ import torch
 from thesislib import utils
 from thesislib.data.detection import DetectionDataset
 from thesislib.data.synthetic import SynthRoad
-from thesislib.engine import TrainConfig
 from thesislib.losses.yolo import YOLOLossConfig
-from thesislib.tasks.ablation_report import AblationReport
+from thesislib.tasks.ablation_report import AblationReport, TrainingBudget
 from thesislib.tasks.distance import evaluate_distance, fit_height_prior, train_distance
 
 __all__ = ["AblationConfig", "THESIS_TABLE_4_9", "THESIS_TABLE_5_6", "VARIANTS", "run_ablation", "summary_rows"]
@@ -43,8 +42,8 @@ VARIANTS = {"": "YOLOv7", "-sk": "YOLOv7-SK", "-cbam": "YOLOv7-CBAM", "-gam": "Y
 
 
 @dataclass(frozen=True)
-class AblationConfig:
-    """One equal budget for all variants.
+class AblationConfig(TrainingBudget):
+    """One equal budget for all variants (the training fields: :class:`TrainingBudget`).
 
     Attributes:
         base: the registry name the suffixes extend (``yolov7-tiny`` fits a CPU; ``yolov7``
@@ -52,9 +51,6 @@ class AblationConfig:
         width: channel multiple of every variant (``None``: as released).
         variants: suffixes (keys of :data:`VARIANTS`).
         seeds: one run per seed and variant (weights, data order and flips follow it).
-        steps, batch_size, optimizer, lr: training budget, the same for every run.
-        lr_schedule, warmup_steps, final_lr_ratio: the rate's curve (``engine.TrainConfig``),
-            the detection chapter's warm-up and cosine decay.
         distance_gain: omega of Eq. 3.35.
         image_size: ``(H, W)`` of the SynthRoad frames.
         train_frames, val_frames: SynthRoad frames (held-out ones are other scenes).
@@ -65,13 +61,6 @@ class AblationConfig:
     width: float | None = 0.125
     variants: tuple[str, ...] = ("", "-cbam", "-cbam-tr")
     seeds: tuple[int, ...] = (0, 1)
-    steps: int = 400
-    batch_size: int = 8
-    optimizer: str = "adam"
-    lr: float = 3e-3
-    lr_schedule: str = "cosine"
-    warmup_steps: int = 40
-    final_lr_ratio: float = 0.05
     distance_gain: float = 100.0
     image_size: tuple[int, int] = (128, 416)
     train_frames: int = 256
@@ -119,12 +108,8 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
             for seed in cfg.seeds:
                 if report.done(variant=suffix, seed=seed):
                     continue
-                train_cfg = TrainConfig(max_steps=cfg.steps, batch_size=cfg.batch_size, optimizer=cfg.optimizer,
-                                        lr=cfg.lr, lr_schedule=cfg.lr_schedule, warmup_steps=cfg.warmup_steps,
-                                        final_lr_ratio=cfg.final_lr_ratio, betas=(0.937, 0.999), seed=seed,
-                                        progress=progress, log_every=max(cfg.steps // 10, 1))
                 start = time.perf_counter()
-                run = train_distance(name, train_set, train_cfg, YOLOLossConfig(distance=cfg.distance_gain),
+                run = train_distance(name, train_set, cfg.train_config(seed, progress), YOLOLossConfig(distance=cfg.distance_gain),
                                      **({} if cfg.width is None else {"width": cfg.width}))
                 seconds = time.perf_counter() - start
                 result = evaluate_distance(run.model, val_set, cfg.conf_threshold, height_prior=prior)
