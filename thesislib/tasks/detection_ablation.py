@@ -78,8 +78,7 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
                  progress: bool = False, command: str | None = None) -> dict:
     """Train and evaluate every variant for every seed; write the report to ``out`` (JSON).
 
-    The report is rewritten (atomically) after every run, so an interrupted ablation keeps
-    what it finished; started again with the same ``cfg`` and ``out`` it skips those runs.
+    Resumable: the report is an :class:`~thesislib.tasks.ablation_report.AblationReport`.
 
     Returns:
         ``{"command", "config", "environment", "runs": [{variant, name, seed, map50,

@@ -89,8 +89,7 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
                  progress: bool = False, command: str | None = None) -> dict:
     """Train and evaluate every variant for every seed; write the report to ``out`` (JSON).
 
-    The report is rewritten (atomically) after every run, so an interrupted ablation keeps
-    what it finished; started again with the same ``cfg`` and ``out`` it skips those runs.
+    Resumable: the report is an :class:`~thesislib.tasks.ablation_report.AblationReport`.
 
     Returns:
         ``{"command", "config", "environment", "height_prior", "runs": [{variant, name,
@@ -109,7 +108,8 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
                 if report.done(variant=suffix, seed=seed):
                     continue
                 start = time.perf_counter()
-                run = train_distance(name, train_set, cfg.train_config(seed, progress), YOLOLossConfig(distance=cfg.distance_gain),
+                run = train_distance(name, train_set, cfg.train_config(seed, progress),
+                                     YOLOLossConfig(distance=cfg.distance_gain),
                                      **({} if cfg.width is None else {"width": cfg.width}))
                 seconds = time.perf_counter() - start
                 result = evaluate_distance(run.model, val_set, cfg.conf_threshold, height_prior=prior)
