@@ -93,7 +93,8 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
                 if report.done(variant=suffix, seed=seed):
                     continue
                 start = time.perf_counter()
-                run = train_detector(name, train_set, cfg.train_config(seed, progress), **({} if cfg.width is None else {"width": cfg.width}))
+                run = train_detector(name, train_set, cfg.train_config(seed, progress),
+                                     **({} if cfg.width is None else {"width": cfg.width}))
                 seconds = time.perf_counter() - start
                 metrics = evaluate_detector(run.model, val_set)
                 torch.manual_seed(seed)
