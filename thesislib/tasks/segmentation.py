@@ -114,20 +114,25 @@ class SegmentationRun:
 
     The thesis: 1,200 frames split 3 : 1, 128 × 128, Adadelta lr 1, batch 1, 30,000
     iterations (§3.1.1, Table 4.1). The defaults are a CPU-sized version of that: 96 / 32
-    frames at 32 × 32 and 64 × 64, 200 steps of batch 4 with Adam at 1e-2 (in 200 steps
-    Adadelta at lr 1 leaves every model far from converged; the CLI's ``train`` keeps the
-    thesis' Adadelta for full runs).
+    whole frames at 64 × 64 and 128 × 128, 450 steps of batch 1 with Adam at 1e-2, a
+    linear warm-up over 5 % of the steps, then a cosine decay to 5 % (in a few hundred
+    steps Adadelta at lr 1 leaves every model far from converged; the CLI's ``train`` keeps
+    the thesis' Adadelta for full runs). Whole frames, not crops: the capsule networks add
+    each pixel's image coordinates to their pose votes, and a crop would move them.
     """
 
     models: tuple[str, ...] = MODELS
     seeds: tuple[int, ...] = (0, 1, 2)
-    sizes: tuple[int, ...] = (32, 64)
+    sizes: tuple[int, ...] = (64, 128)
     train_frames: int = 96
     test_frames: int = 32
-    steps: int = 200
-    batch_size: int = 4
+    steps: int = 450
+    batch_size: int = 1
     lr: float = 1e-2
     optimizer: str = "adam"
+    lr_schedule: str = "cosine"
+    warmup_fraction: float = 0.05
+    final_lr_ratio: float = 0.05
     augment: bool = True
     data_seed: int = 0
     model_kwargs: dict = field(default_factory=dict)
@@ -162,7 +167,9 @@ def run_ablation(run: SegmentationRun, out: str | Path | None = None, progress: 
         for name in run.models:
             for seed in (s for s in run.seeds if (name, size, s) not in done):
                 config = TrainConfig(max_steps=run.steps, batch_size=run.batch_size, lr=run.lr,
-                                     optimizer=run.optimizer, seed=seed, progress=progress, log_every=10)
+                                     optimizer=run.optimizer, lr_schedule=run.lr_schedule,
+                                     warmup_steps=round(run.warmup_fraction * run.steps),
+                                     final_lr_ratio=run.final_lr_ratio, seed=seed, progress=progress, log_every=10)
                 start = time.perf_counter()
                 model, history = train(name, train_set, None, config, **run.model_kwargs.get(name, {}))
                 seconds = time.perf_counter() - start

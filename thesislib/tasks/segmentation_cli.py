@@ -40,13 +40,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=900, help="SynthRoad training frames (thesis: 900 of 1,200)")
     parser.add_argument("--models", nargs="+", default=list(task.MODELS), help="ablation: models")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="ablation: seeds")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[32, 64], help="ablation: square sizes")
-    parser.add_argument("--steps", type=int, default=200, help="ablation: steps per run")
-    parser.add_argument("--batch-size", type=int, default=4, help="ablation: batch size")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[64, 128], help="ablation: square sizes")
+    parser.add_argument("--steps", type=int, default=450, help="ablation: steps per run")
+    parser.add_argument("--batch-size", type=int, default=1, help="ablation: batch size")
     parser.add_argument("--optimizer", default="adam", help="ablation: optimiser")
     parser.add_argument("--lr", type=float, default=1e-2, help="ablation: learning rate")
-    parser.add_argument("--threads", type=int, default=1,
-                        help="ablation: CPU threads (1: the results file's setting; small ops run faster on one)")
+    parser.add_argument("--lr-schedule", default="cosine", choices=("constant", "cosine"),
+                        help="ablation: constant, or warm-up over 5 %% of the steps then cosine to 5 %%")
+    parser.add_argument("--threads", type=int, default=2,
+                        help="ablation: CPU threads (2: the results file's setting)")
     parser.add_argument("--train-frames", type=int, default=96, help="ablation: SynthRoad training frames")
     parser.add_argument("--test-frames", type=int, default=32, help="ablation: SynthRoad test frames")
     add_config_arguments(parser)
@@ -65,7 +67,8 @@ def main(args: argparse.Namespace) -> int:
         utils.set_deterministic(True, threads=args.threads)
         run = task.SegmentationRun(models=tuple(args.models), seeds=tuple(args.seeds), sizes=tuple(args.sizes),
                                    train_frames=args.train_frames, test_frames=args.test_frames, steps=args.steps,
-                                   batch_size=args.batch_size, lr=args.lr, optimizer=args.optimizer)
+                                   batch_size=args.batch_size, lr=args.lr, optimizer=args.optimizer,
+                                   lr_schedule=args.lr_schedule)
         out = args.out or Path("results/segmentation_ablation.json")
         report = task.run_ablation(run, out, progress=True)
         for (name, size), s in task.summarise(report).items():
