@@ -38,10 +38,9 @@
 FULL = False
 SEED = 0
 SIZE = 128  # square frame side; the thesis resizes to 128 x 128
-CROP = None if FULL else 64  # the CPU run trains on random 64 x 64 windows and tests on whole frames
 N_TRAIN, N_TEST = (900, 300) if FULL else (96, 32)  # the thesis splits 1,200 frames 3 : 1
-STEPS = 30000 if FULL else 300
-BATCH = 1 if FULL else 4
+STEPS = 30000 if FULL else 450
+BATCH = 1  # the thesis' batch: one whole frame per step
 OPTIMIZER, LR = ("adadelta", 1.0) if FULL else ("adam", 1e-2)
 # The thesis names no schedule; the CPU run warms up over 5 % of the steps, then decays along a cosine.
 SCHEDULE = dict() if FULL else dict(lr_schedule="cosine", warmup_steps=STEPS // 20, final_lr_ratio=0.05)
@@ -83,8 +82,7 @@ utils.set_deterministic(True, threads=2)
 # classes. Train and test frames are different scenes.
 
 # %%
-train_set = synthroad_segmentation(N_TRAIN, (SIZE, SIZE), seed=SEED,
-                                   augment=Augment(crop=None if CROP is None else (CROP, CROP)))
+train_set = synthroad_segmentation(N_TRAIN, (SIZE, SIZE), seed=SEED, augment=Augment())
 test_set = synthroad_segmentation(N_TEST, (SIZE, SIZE), seed=SEED, start=N_TRAIN)
 counts = np.bincount(test_set.labels.ravel(), minlength=256)
 shares = {c: counts[k] / counts.sum() for k, c in enumerate(SEMANTIC_CLASSES)}
@@ -224,9 +222,12 @@ print("output of segcaps-pa for", list(x.shape), "->", list(models.create("segca
 # softmax cross-entropy. Every model gets the same steps, batch, data order and
 # augmentation. The thesis trains with Adadelta at learning rate 1 for 30,000 iterations;
 # in our short CPU budget Adadelta leaves every model far from converged, so the short run
-# uses Adam (`FULL = True` restores the thesis' optimiser). Every model is fully
-# convolutional, so the CPU run trains on random 64 × 64 windows of the 128 × 128 frames (a
-# quarter of the cost per step, the same scale) and is tested on whole 128 × 128 frames.
+# uses Adam with a short warm-up and a cosine decay (`FULL = True` restores the thesis'
+# optimiser). Each step sees one whole 128 × 128 frame, the thesis' batch of 1. Random crops
+# of the frames would be cheaper per step, but they are not neutral here: the capsule
+# networks add each pixel's image coordinates to their pose votes (§3.1.1), normalised to
+# the input, so a crop would teach them coordinates that mean something else on a whole test
+# frame, while U-Net and SegNet, which see no coordinates, would not notice.
 # The test set is evaluated three times during training for the curves below.
 
 # %%
@@ -286,9 +287,9 @@ fig = vs.show_predictions([vs.image_from_tensor(im) for im in x], [test_set[i][1
 #
 # One run per model cannot tell a real difference from luck: the seed alone changes the
 # initial weights, data order and augmentation. The ablation script trains every model at two
-# sizes (32 × 32 and 64 × 64, standing in for the thesis' 512 and 1024: twice the side, as
-# there) with three seeds each, at its own budget (printed below: whole frames, no crops), and
-# writes `results/segmentation_ablation.json` with its command, versions and machine.
+# sizes (64 × 64 and 128 × 128, standing in for the thesis' 512 and 1024: twice the side, as
+# there) with three seeds each, at this page's budget (printed below), and writes
+# `results/segmentation_ablation.json` with its command, versions and machine.
 # Regenerate it with
 #
 # ```
@@ -310,7 +311,8 @@ print("short run wrote", len(short["results"]), "results with keys", sorted(shor
 report = json.load(open(RESULTS))
 summary = task.summarise(report)
 print("from", RESULTS, "| command:", report["command"], "| commit", report["git_hash"][:10])
-print("settings:", {k: report["settings"][k] for k in ("steps", "batch_size", "optimizer", "lr", "train_frames", "test_frames")})
+shown_settings = ("steps", "batch_size", "optimizer", "lr", "lr_schedule", "train_frames", "test_frames")
+print("settings:", {k: report["settings"][k] for k in shown_settings})
 rows = [[name, f"{size} x {size}", s["miou_mean"], s["miou_std"], " ".join(f"{v:.3f}" for v in s["miou"])]
         for (name, size), s in sorted(summary.items(), key=lambda kv: (task.MODELS.index(kv[0][0]), kv[0][1]))]
 print(vs.format_table(rows, ["model", "size", "mIoU mean", "std", "per seed"]))

@@ -297,3 +297,17 @@ def test_train_records_test_loss_curve():
     _, history = task.train("segnet", data, data, TrainConfig(max_steps=4, batch_size=2, eval_every=2,
                                                               log_every=2, progress=False))
     assert [round(h["step"]) for h in history if "eval_loss" in h] == [2, 4]
+
+
+def test_ablation_trains_with_its_rate_schedule(monkeypatch):
+    configs, real_train = [], task.train
+
+    def recording_train(name, train_set, test_set, config, **kwargs):
+        configs.append(config)
+        return real_train(name, train_set, test_set, config, **kwargs)
+
+    monkeypatch.setattr(task, "train", recording_train)
+    run = task.SegmentationRun(models=("segnet",), seeds=(0,), sizes=(16,), train_frames=2, test_frames=1, steps=20)
+    task.run_ablation(run)
+    (config,) = configs
+    assert (config.batch_size, config.lr_schedule, config.warmup_steps, config.final_lr_ratio) == (1, "cosine", 1, 0.05)
