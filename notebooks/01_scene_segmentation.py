@@ -46,7 +46,7 @@ OPTIMIZER, LR = ("adadelta", 1.0) if FULL else ("adam", 1e-2)
 SCHEDULE = dict() if FULL else dict(lr_schedule="cosine", warmup_steps=STEPS // 20, final_lr_ratio=0.05)
 CAMVID_ROOT = None  # None: the bundled CamVid subset (or $THESISLIB_CAMVID_ROOT)
 CAMVID_SIZE = (360, 480) if FULL else (48, 64)
-CAMVID_STEPS = 2000 if FULL else 60
+CAMVID_STEPS = 2000 if FULL else 240  # 240 frames seen, one per step
 RESULTS = "../results/segmentation_ablation.json"  # written by `python -m thesislib segment ablation`
 
 # %%
@@ -268,7 +268,7 @@ for name in names:
 print(vs.format_table(rows, ["model", "", *SEMANTIC_CLASSES, "mIoU"]))
 
 # %%
-FLOOR = 0.42  # the quality this notebook must reach with segcaps-pa on held-out SynthRoad frames
+FLOOR = 0.50  # what segcaps-pa must reach on held-out SynthRoad frames (every seed of the file does)
 best = max(names, key=lambda n: scores[n]["miou"])
 print(f"segcaps-pa mIoU {scores['segcaps-pa']['miou']:.3f} (floor {FLOOR}); best of the five here: {best}")
 assert scores["segcaps-pa"]["miou"] >= FLOOR
@@ -341,6 +341,17 @@ rows += [compare(n, n, sizes[-1], sizes[0]) for n in ("segnet", "unet", "segcaps
 print(vs.format_table(rows, ["comparison", "size", "gap", "std sum", "verdict"]))
 print("thesis (single runs): segcaps-pa - unet +0.0043, unet - segnet +0.1364, segcaps-pa - capvec-vs +0.0108, "
       "capvec-vs - capvec-dr +0.0118; 1024 vs 512: segnet +0.0181, unet +0.0493, ours +0.0278")
+
+# %% [markdown]
+# Read with the spread, at this budget: the proposed capsules and U-Net are level (the thesis'
+# half-point lead is far inside our seed spread), and both are clearly ahead of SegNet, as in
+# Table 4.2. Pose-and-appearance capsules are clearly ahead of their vector ablation
+# CapVec-VS, the direction of Table 4.3, by more than the thesis' one point; VS routing
+# against dynamic routing (CapVec-VS against CapVec-DR) is within the spread. Doubling the
+# side changes no model by more than its spread, where Table 5.11 gains two to five points
+# from 512 to 1024. No model finds a traffic sign (0.4 % of the test pixels, a few pixels
+# each at 128 × 128): with unweighted losses and a few hundred steps the rarest class is never
+# predicted, which alone holds every mIoU here below 5/6.
 
 # %% [markdown]
 # ## Real frames: CamVid mapped to the six classes (Table 4.4)
