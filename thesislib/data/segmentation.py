@@ -64,7 +64,9 @@ class Augment:
         flip: Probability of a horizontal flip (not in the thesis; 0 by default).
         crop: ``(h, w)``: return a random window of that size of the augmented frame (not in
             the thesis): fully convolutional models train on crops at a quarter of the cost
-            and are evaluated on whole frames at the same scale. ``None``: the whole frame.
+            and are evaluated on whole frames at the same scale. Not for the capsule
+            networks with ``coord_add``: their coordinates are normalised to the input, so
+            a crop's mean something else on a whole frame. ``None``: the whole frame.
     Pixels moved in from outside the frame are 0 (mid grey) with label 255 (ignore).
     """
 
