@@ -1,4 +1,4 @@
-"""``python -m thesislib track run|eval``: the multi-vehicle tracker at full scale (§3.1.3, §4.2.3).
+"""``python -m thesislib track run|eval|study``: the multi-vehicle tracker at full scale (§3.1.3, §4.2.3).
 
 * ``run --data PATH --out DIR``: track every sequence of a KITTI tracking root
   (``training/{image_02,label_02}/``) or a MOTChallenge folder (``<seq>/{img1,det,gt}/``)
@@ -13,18 +13,23 @@
   ground truth is filtered as KITTI's devkit does (cars and vans ≥ ``--min-height`` px, occlusion
   ≤ 2, truncation ≤ 1; the rest and DontCare are ignored); MOTChallenge rows with ``conf`` 0
   are ignored (MOT16+'s "not evaluated" flag).
+* ``study --out results/tracking_study.json``: notebook 03's pipeline on SynthRoad with
+  detectors and a SiamRPN trained longer, on more held-out drives
+  (``thesislib.tasks.tracking_study``); ``--steps``, ``--siam-steps`` and ``--test-drives``
+  shrink it.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from thesislib import models
+from thesislib import models, utils
 from thesislib.checkpoint import load_checkpoint
 from thesislib.data import mot
 from thesislib.data.image_io import read_image
@@ -33,9 +38,10 @@ from thesislib.tasks import tracking as task
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=("run", "eval"))
-    parser.add_argument("--data", type=Path, required=True, help="KITTI tracking root or MOTChallenge folder")
-    parser.add_argument("--out", type=Path, default=Path("runs/track"), help="run: results folder")
+    parser.add_argument("action", choices=("run", "eval", "study"))
+    parser.add_argument("--data", type=Path, default=None, help="run, eval: KITTI tracking root or MOTChallenge folder")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="run: results folder (runs/track); study: JSON (results/tracking_study.json)")
     parser.add_argument("--results", type=Path, default=None, help="eval: results folder (default: --out)")
     parser.add_argument("--sequences", nargs="+", default=None, help="names to use (default: all found)")
     parser.add_argument("--detector", type=Path, default=None, help="run: a detect-train checkpoint")
@@ -51,6 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--score-threshold", type=float, default=0.3)
     parser.add_argument("--min-height", type=float, default=25.0, help="eval: KITTI's moderate height, px")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=None, help="study: detector steps (2000)")
+    parser.add_argument("--siam-steps", type=int, default=None, help="study: SiamRPN steps (600)")
+    parser.add_argument("--test-drives", type=int, default=None, help="study: held-out drives (10)")
 
 
 def _is_kitti(root: Path) -> bool:
@@ -172,5 +181,30 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _study(args: argparse.Namespace) -> int:
+    from thesislib.tasks import tracking_study
+
+    utils.set_deterministic(True, threads=2)
+    overrides = {k: v for k, v in dict(steps=args.steps, siam_steps=args.siam_steps, test_drives=args.test_drives,
+                                       seed=args.seed).items() if v is not None}
+    if "steps" in overrides:
+        overrides["warmup_steps"] = overrides["steps"] // 10
+    cfg = tracking_study.StudyConfig(**overrides)
+    out = args.out or Path("results/tracking_study.json")
+    command = "python -m thesislib " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["track"] else None
+    report = tracking_study.run_study(cfg, out, progress=True, command=command)
+    for run in report["runs"]:
+        for row, r in run["rows"].items():
+            print(f"{run['detector']} + {row}: MOTA {r['MOTA']:.3f} (FP {r['FP']}, FN {r['FN']}, IDSW {r['IDSW']})")
+    print(f"wrote {out}")
+    return 0
+
+
 def main(args: argparse.Namespace) -> int:
-    return {"run": _run, "eval": _eval}[args.action](args)
+    if args.action != "study" and args.data is None:
+        raise SystemExit(f"track {args.action} needs --data PATH")
+    if args.action == "run":
+        args.out = args.out or Path("runs/track")
+    if args.action == "eval":
+        args.results = args.results or args.out or Path("runs/track")
+    return {"run": _run, "eval": _eval, "study": _study}[args.action](args)
