@@ -51,6 +51,7 @@ DET_STEPS, DET_LR, N_DET_TRAIN = (150 * 140, 1e-4, 2250) if FULL else (800, 3e-3
 CONF_GRID = (0.3, 0.4, 0.5, 0.6, 0.7)  # detector thresholds tried on the training drives
 DET_SCHEDULE = dict() if FULL else dict(lr_schedule="cosine", warmup_steps=DET_STEPS // 10, final_lr_ratio=0.05)
 N_TRAIN_DRIVES, N_TEST_DRIVES, DRIVE_FRAMES = (40, 10, 100) if FULL else (3, 2, 40)
+STUDY = "../results/tracking_study.json"  # written by `python -m thesislib track study`
 
 # %%
 import dataclasses
@@ -404,9 +405,36 @@ for name, r in rows_48.items():
           f"{100 * r['ML'] / n:>6.1f}{r['FP']:>6}{r['FN']:>7}{r['FM']:>5}{r['IDSW']:>6}")
 print(f"{'DaSiamRPN rows':<58}{'not re-implemented (distractor-aware SiamRPN)':>50}")
 # the floors this page reaches: the tracker with detections of known quality, and with the chapter's
-# detector (trained for two minutes on a CPU; the issue's 0.7 is not reached with it, see below)
+# detector (trained for two minutes on a CPU; below 0.7 with it, see the results file below)
 assert rows_48["noisy ground truth + association only"]["MOTA"] >= 0.7, "MOTA floor on held-out drives"
 assert rows_48[f"{DETECTORS[0]} + SiamRPN + Hungarian"]["MOTA"] >= 0.65, "MOTA floor with the chapter's detector"
+
+# %% [markdown]
+# ## The same pipeline, trained longer (results file)
+#
+# The rows above are limited by what a five-minute page on two cores can train. The script
+# `python -m thesislib track study --out results/tracking_study.json` runs this page's
+# pipeline with the same data, models, threshold choice and tracker, but detectors trained
+# 2.5 times as long, a SiamRPN trained for 600 steps instead of `SIAM_STEPS`, and ten held-out
+# drives instead of two (this page's two among them), so the scores rest on five times as
+# many boxes. Its file, read back:
+
+# %%
+study = json.loads(Path(STUDY).read_text())
+settings = study["config"]
+print("from", STUDY, "| command:", study["command"])
+print(f"detectors: {settings['steps']} steps; SiamRPN: {settings['siam_steps']} steps; "
+      f"{settings['test_drives']} held-out drives of {settings['drive_frames']} frames")
+for name, ope in study["siamrpn_ope"].items():
+    print(f"{name:<16} {ope['vehicles']} vehicles: precision at 20 px {ope['precision_at_20']:.3f}, "
+          f"success AUC {ope['success_auc']:.3f}")
+print(f"{'system':<46}{'mAP@0.5':>8}{'conf':>6}{'MOTA%':>7}{'MOTP%':>7}{'FP':>5}{'FN':>5}{'IDSW':>6}{'boxes':>7}")
+for run in study["runs"]:
+    for row, r in run["rows"].items():
+        print(f"{run['detector'] + ' + ' + row:<46}{run['map50']:>8.3f}{run['conf_threshold']:>6}"
+              f"{100 * r['MOTA']:>7.1f}{100 * r['MOTP']:>7.1f}{r['FP']:>5}{r['FN']:>5}{r['IDSW']:>6}{r['num_objects']:>7}")
+proposed = next(run for run in study["runs"] if run["detector"] == DETECTORS[0])
+assert proposed["rows"]["SiamRPN + Hungarian"]["MOTA"] >= 0.7, "MOTA floor of the thesis' system, trained longer"
 
 # %% [markdown]
 # ## Real trajectories: KITTI tracking labels with noisy detections
@@ -491,9 +519,9 @@ print(f"detector + SiamRPN + Hungarian, per frame: {1000 * (time.perf_counter() 
 #
 # | | thesis (Table 4.8, Auckland recordings, GPU) | ours (this notebook, SynthRoad, CPU) |
 # |---|---|---|
-# | detector | YOLOv5(-CBAM)-Transformer, 150 epochs on 2,250 frames | the same architectures at width 0.125, 800 steps on SynthRoad frames |
-# | tracker | SiamRPN (AlexNet) trained on tracking videos | SiamRPN at an eighth of its width with 111/175 crops, 40 steps on pairs from three drives |
-# | test data | the thesis' recordings (tens of thousands of boxes) | two held-out 40-frame drives at 128 × 416; KITTI labels with synthetic detections |
+# | detector | YOLOv5(-CBAM)-Transformer, 150 epochs on 2,250 frames | the same architectures at width 0.125, 800 steps on SynthRoad frames (the file: 2,000) |
+# | tracker | SiamRPN (AlexNet) trained on tracking videos | SiamRPN at an eighth of its width with 111/175 crops, 40 steps on pairs from three drives (the file: 600) |
+# | test data | the thesis' recordings (tens of thousands of boxes) | two held-out 40-frame drives at 128 × 416 (the file: ten); KITTI labels with synthetic detections |
 #
 # The printed table puts the numbers side by side. They are not comparable in level: our
 # drives are short, clean and rendered, and only vehicles of KITTI's moderate size are
@@ -501,17 +529,22 @@ print(f"detector + SiamRPN + Hungarian, per frame: {1000 * (time.perf_counter() 
 # What limits our MOTA is the detector: a five-minute page on two cores allows
 # `DET_STEPS` = 800 training steps per detector (held-out mAP@0.5 about 0.8, printed above;
 # the thesis' detectors reach 0.98–0.99). At the threshold chosen on the training drives its
-# misses dominate the errors of the detector rows (the FN column), which stay just below the
-# MOTA of 0.7 this chapter aimed for (asserted: 0.65); the noisy ground-truth detections,
-# with a tenth of the boxes dropped, pass it. With `FULL = True`, or more
-# steps on a quiet machine, the detector rows are the ones to read. What the SiamRPN trained
-# for a minute adds is read off the rows with and without it, and its quality as a
-# single-object tracker off the precision and success plots beside the first-box baseline;
-# in the multi-vehicle loop it reports a track between detections only when its box is
-# confident and agrees with the track's motion. On this page's budget it does not help: it
-# loses to the first-box baseline on the plots, and with the noisy ground truth its bridged
-# boxes add false positives, so the row with it scores below association alone; with the
-# trained detectors it changes MOTA by less than the differences between the two detectors.
+# misses dominate the errors of the detector rows (the FN column), which stay below a MOTA
+# of 0.7 (asserted: 0.65); the noisy ground-truth detections, with a tenth of the boxes
+# dropped, pass it. The results file shows the detector's budget is the limit: trained for
+# 2,000 steps, the same detectors lift every row above 0.7 on five times as many held-out
+# boxes (asserted for the thesis' system), with the Transformer detector ahead of the CBAM
+# one (a single seed), as in Table 4.8. What SiamRPN adds is read off the rows with and without it, and its
+# quality as a single-object tracker off the precision and success plots beside the
+# first-box baseline; in the multi-vehicle loop it reports a track between detections only
+# when its box is confident and agrees with the track's motion. Trained for 40 steps on
+# this page it does not help: it loses to the first-box baseline on the plots, and with the
+# noisy ground truth its bridged boxes add false positives, so the row with it scores below
+# association alone. Trained for 600 steps (the file) it beats the first-box baseline on
+# both measures, and in the loop it trades fewer misses and identity switches for more
+# false positives, leaving MOTA within about a point of association alone: on short, clean
+# SynthRoad drives the Hungarian association with a motion prediction already bridges most
+# of what a Siamese tracker would.
 # The DaSiamRPN rows (distractor-aware training and a distractor-aware score) are
 # not re-implemented. With `FULL = True` and a GPU the notebook trains the paper-sized
 # networks with the thesis' settings.

@@ -1,6 +1,7 @@
 """Tracking glue (``thesislib.tasks.tracking``): SiamRPN pairs and training, detectors, ground
 truth tables, evaluation over sequences (checked against py-motmetrics), OPE curves, the CLI."""
 import dataclasses
+import json
 import shutil
 from types import SimpleNamespace
 
@@ -255,3 +256,25 @@ def test_cli_runs_the_detector_and_siamrpn_on_a_motchallenge_folder(tmp_path, ca
     table = json.loads(capsys.readouterr().out)
     assert table["Synth-01"]["FN"] == 0 and table["Synth-01"]["MOTA"] > 0.9  # clean detections, min height 25 px
     assert mot.read_mot(out / "det" / "Synth-01.txt").shape[1] == 10
+
+
+def test_tracking_study_reports_each_detector_and_resumes(tmp_path, monkeypatch):
+    from thesislib.tasks import tracking_study
+
+    cfg = tracking_study.StudyConfig(steps=2, warmup_steps=0, detectors=("yolov5n-cbam-tr",), train_frames=8,
+                                     val_frames=2, train_drives=1, test_drives=1, drive_frames=12, conf_grid=(0.3,),
+                                     siam=(("width", 0.0625), ("template_size", 111), ("search_size", 175)),
+                                     siam_steps=2, siam_batch=2)
+    out = tmp_path / "study.json"
+    report = tracking_study.run_study(cfg, out)
+    (run,) = report["runs"]
+    assert run["detector"] == "yolov5n-cbam-tr" and run["conf_threshold"] == 0.3
+    assert set(run["rows"]) == {"association only", "SiamRPN + Hungarian"}
+    assert all(row["num_objects"] > 0 and row["MOTA"] <= 1 for row in run["rows"].values())
+    assert set(report["siamrpn_ope"]) == {"siamrpn", "first box kept"}
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("a finished detector was trained again")
+
+    monkeypatch.setattr(tracking_study.detection_task, "train_detector", no_training)
+    assert tracking_study.run_study(cfg, out)["runs"] == json.loads(out.read_text())["runs"]
