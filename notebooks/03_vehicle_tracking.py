@@ -331,7 +331,7 @@ synth = SynthRoad(seed=SEED, size=SIZE)
 synth.export_kitti(workdir / "train", N_DET_TRAIN)
 synth.export_kitti(workdir / "val", 32, start=10**6)
 moderate = dict(min_height=0.067 * SIZE[0], max_occlusion=1, max_truncation=0.3)
-det_train = DetectionDataset(workdir / "train", SIZE, flip=True, **moderate)
+det_train = DetectionDataset(workdir / "train", SIZE, flip=True, cache=True, **moderate)  # read 25 times: decode once
 det_val = DetectionDataset(workdir / "val", SIZE, **moderate)
 det_config = dataclasses.replace(detection_task.THESIS_TRAIN, max_steps=DET_STEPS, lr=DET_LR, batch_size=8, **DET_SCHEDULE,
                                  seed=SEED, log_every=max(DET_STEPS // 10, 1),

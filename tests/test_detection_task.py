@@ -49,6 +49,22 @@ def test_flip_mirrors_boxes(kitti_root):
     assert seen
 
 
+def test_cache_gives_the_same_items_and_survives_flips(kitti_root):
+    plain = DetectionDataset(kitti_root, (64, 192), distance="z")
+    cached = DetectionDataset(kitti_root, (64, 192), distance="z", flip=True, cache=True)
+    torch.manual_seed(0)
+    for _ in range(3):  # reads from the cache after the first pass, flipped or not
+        for i in range(len(plain)):
+            a, b = plain[i], cached[i]
+            if not torch.equal(a["image"], b["image"]):  # flipped: undo it
+                mirrored = b["boxes"][:, [2, 1, 0, 3]] * torch.tensor([-1, 1, -1, 1]) + torch.tensor([192, 0, 192, 0])
+                b = dict(b, image=b["image"].flip(-1), boxes=mirrored)
+            torch.testing.assert_close(b["image"], a["image"])
+            torch.testing.assert_close(b["boxes"], a["boxes"])
+            torch.testing.assert_close(b["distances"], a["distances"], equal_nan=True)
+    assert len(cached._cache) == len(plain)
+
+
 def test_letterbox_scales_boxes_and_pads():
     image = np.zeros((100, 300, 3), np.uint8)
     out, boxes, scale = letterbox(image, np.array([[30.0, 10, 60, 40]]), (64, 192))

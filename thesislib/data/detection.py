@@ -134,6 +134,10 @@ class DetectionDataset(Dataset):
         distance: ``None`` (no distances, the detection chapter), ``"z"`` or ``"euclidean"``
             (the distance chapter; the module docstring gives the handling of bad values).
         max_distance: distances beyond it become NaN (``None``: no upper limit).
+        cache: keep every decoded image and its labels in memory after the first read
+            (YOLOv5's ``--cache ram``): later epochs skip reading and decoding the files, a
+            tenth of a small detector's training time on a CPU; KITTI's 7,481 frames need
+            about 10 GB.
 
     Each item is a dict: ``image`` ``[3, H, W]`` float in [0, 1], ``boxes`` ``[N, 4]``
     xyxy pixels of the letterboxed image, ``labels`` ``[N]``, ``name``; with ``distance``
@@ -145,7 +149,7 @@ class DetectionDataset(Dataset):
     def __init__(self, source, size: tuple[int, int] = (128, 416),
                  class_map: dict[str, int] = VEHICLE_CLASS_MAP, flip: bool = False, min_height: float = 0.0,
                  max_occlusion: int = 3, max_truncation: float = 1.0, distance: str | None = None,
-                 max_distance: float | None = None) -> None:
+                 max_distance: float | None = None, cache: bool = False) -> None:
         if size[0] % 32 or size[1] % 32:
             raise ValueError(f"size {size} must be multiples of 32 (the detector's stride)")
         if distance is not None and distance not in DISTANCE_KINDS:
@@ -154,6 +158,7 @@ class DetectionDataset(Dataset):
         self.source = open_detection_folder(source) if isinstance(source, (str, os.PathLike)) else source
         self.size, self.class_map, self.flip = tuple(size), dict(class_map), flip
         self.min_height, self.max_occlusion, self.max_truncation = min_height, max_occlusion, max_truncation
+        self._cache: dict[int, tuple] | None = {} if cache else None
 
     def __len__(self) -> int:
         return len(self.source)
@@ -165,6 +170,13 @@ class DetectionDataset(Dataset):
     def _raw(self, i: int) -> tuple:
         """``raw`` plus the ``[N]`` distances (NaN where there is none, all NaN without
         ``distance``) and the ``[4]`` intrinsics ``fx, fy, cx, cy`` of the original image."""
+        if self._cache is None:
+            return self._read(i)
+        if i not in self._cache:
+            self._cache[i] = self._read(i)
+        return self._cache[i]
+
+    def _read(self, i: int) -> tuple:
         item = self.source[i]
         if isinstance(item, tuple):
             return item + (np.full(len(item[3]), np.nan, np.float32), np.full(4, np.nan))

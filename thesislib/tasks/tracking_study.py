@@ -128,7 +128,7 @@ def run_study(cfg: StudyConfig = StudyConfig(), out: str | Path | None = None, p
         synth.export_kitti(Path(tmp) / "train", cfg.train_frames)
         synth.export_kitti(Path(tmp) / "val", cfg.val_frames, start=10**6)
         moderate = dict(min_height=0.067 * size[0], max_occlusion=1, max_truncation=0.3)
-        train_set = DetectionDataset(Path(tmp) / "train", size, flip=True, **moderate)
+        train_set = DetectionDataset(Path(tmp) / "train", size, flip=True, cache=True, **moderate)
         val_set = DetectionDataset(Path(tmp) / "val", size, **moderate)
         for name in cfg.detectors:
             if report.done(detector=name):
