@@ -303,14 +303,9 @@ print(f"vehicle {track_id}: score {score:.2f} at frame {frames_of[2] + 1}")
 # %%
 results_ope = {}
 for name, factory in [("SiamRPN (CPU)", lambda: SiamRPNTracker(siamrpn)), ("first box kept", task.StandStill)]:
-    predicted, true = [], []
-    for drive_k, (gt_k, _) in zip(test_drives, truth):
-        for vehicle in np.unique(gt_k[:, 1]).astype(int):
-            if (gt_k[:, 1] == vehicle).sum() >= 10:
-                p, g = task.follow_single(factory, drive_k, vehicle)
-                predicted.append(p), true.append(g)
-    results_ope[name] = ope_curves(np.concatenate(predicted), np.concatenate(true))
-    print(f"{name:<16} {len(predicted)} vehicles, {len(np.concatenate(true))} frames: precision at 20 px "
+    predicted, true, vehicles = task.follow_every(factory, test_drives, truth, min_frames=10)
+    results_ope[name] = ope_curves(predicted, true)
+    print(f"{name:<16} {vehicles} vehicles, {len(true)} frames: precision at 20 px "
           f"{results_ope[name]['precision_at_20']:.3f}, success AUC {results_ope[name]['success_auc']:.3f}")
 _ = viz_tracking.plot_ope_curves(results_ope)
 

@@ -186,6 +186,16 @@ def test_follow_single_with_an_oracle():
     np.testing.assert_allclose(truth[:, 2:], [[16, 12]] * 4)
 
 
+def test_follow_every_keeps_vehicles_seen_long_enough():
+    drives = [_square_drive(5), _square_drive(12)]
+    truth = [task.frames_to_mot(d) for d in drives]
+    predicted, true, vehicles = task.follow_every(task.StandStill, drives, truth, min_frames=10)
+    assert vehicles == 1 and predicted.shape == true.shape == (11, 4)  # only the 12-frame drive's vehicle
+    np.testing.assert_allclose(predicted, np.tile(true[:1] - np.r_[3, 1, 0, 0], (11, 1)))  # the first box, kept
+    with pytest.raises(ValueError, match="no vehicle"):
+        task.follow_every(task.StandStill, drives[:1], truth[:1], min_frames=10)
+
+
 def test_multitracker_with_siamrpn_keeps_ids_on_clean_detections():
     frames = _square_drive(6)
     detections = task.noisy_detections([f.boxes for f in frames], (120, 200), drop=0, jitter=0, false_alarms=0)

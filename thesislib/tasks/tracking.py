@@ -36,7 +36,7 @@ from thesislib.tracking.siamrpn_tracker import context_size, crop_square
 __all__ = ["THESIS_TABLE_4_8", "THESIS_TRAIN", "SiamPairDataset", "SiamRPNRun", "train_siamrpn", "siamrpn_loss_fn",
            "ModelDetector", "ReplayDetector", "noisy_detections", "frames_to_mot", "kitti_to_mot",
            "remove_ignored", "evaluate_tracking", "follow_single", "make_multitracker", "track_drives",
-           "above_score", "choose_conf_threshold", "StandStill"]
+           "above_score", "choose_conf_threshold", "StandStill", "follow_every"]
 
 #: Table 4.8 of the thesis (Auckland recordings): MOTA %, MOTP %, MT, ML (as printed; they read
 #: as percentages of the tracks), FP, FN, FM. IDSW is not reported.
@@ -340,6 +340,23 @@ def choose_conf_threshold(drives, detections, truth, thresholds: Sequence[float]
         hyps = track_drives(drives, above_score(detections, threshold), siamrpn, **tracker_kwargs)
         motas[threshold] = evaluate_tracking([g for g, _ in truth], hyps, [i for _, i in truth])["MOTA"]
     return max(motas, key=lambda t: (motas[t], -t)), motas
+
+
+def follow_every(tracker_factory: Callable[[], SiamRPNTracker], drives, truth, min_frames: int = 10
+                 ) -> tuple[np.ndarray, np.ndarray, int]:
+    """:func:`follow_single` on every vehicle evaluated in at least ``min_frames`` frames of
+    its drive (``truth``: ``(gt, ignored)`` per drive, :func:`frames_to_mot`); returns all
+    predicted and true boxes ``[F, 4]`` (x, y, w, h), for ``metrics.ope_curves``, and the
+    number of vehicles followed."""
+    predicted, true = [], []
+    for drive, (gt, _) in zip(drives, truth):
+        for vehicle in np.unique(gt[:, 1]).astype(int):
+            if (gt[:, 1] == vehicle).sum() >= min_frames:
+                p, g = follow_single(tracker_factory, drive, vehicle)
+                predicted.append(p), true.append(g)
+    if not predicted:
+        raise ValueError(f"no vehicle is evaluated in {min_frames} frames of a drive")
+    return np.concatenate(predicted), np.concatenate(true), len(predicted)
 
 
 class StandStill:

@@ -24,7 +24,6 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from thesislib import utils
@@ -92,15 +91,10 @@ def _train_siamrpn(cfg: StudyConfig, train_drives, test_drives, progress: bool) 
     truth = _truth(test_drives, cfg.size)
     ope = {}
     for name, factory in [("siamrpn", lambda: SiamRPNTracker(model)), ("first box kept", task.StandStill)]:
-        predicted, true = [], []
-        for drive, (gt, _) in zip(test_drives, truth):
-            for vehicle in np.unique(gt[:, 1]).astype(int):
-                if (gt[:, 1] == vehicle).sum() >= 10:  # the page's rule: vehicles seen for ten frames
-                    p, g = task.follow_single(factory, drive, vehicle)
-                    predicted.append(p), true.append(g)
-        curves = ope_curves(np.concatenate(predicted), np.concatenate(true))
+        predicted, true, vehicles = task.follow_every(factory, test_drives, truth)
+        curves = ope_curves(predicted, true)
         ope[name] = {"precision_at_20": curves["precision_at_20"], "success_auc": curves["success_auc"],
-                     "vehicles": len(predicted)}
+                     "vehicles": vehicles}
     return model, ope
 
 
