@@ -48,6 +48,7 @@ CAMVID_ROOT = None  # None: the bundled CamVid subset (or $THESISLIB_CAMVID_ROOT
 CAMVID_SIZE = (360, 480) if FULL else (48, 64)
 CAMVID_STEPS = 2000 if FULL else 240  # 240 frames seen, one per step
 RESULTS = "../results/segmentation_ablation.json"  # written by `python -m thesislib segment ablation`
+LONG_RESULTS = "../results/segmentation_long.json"  # the same script at 3,000 steps (command in the file)
 
 # %%
 import contextlib
@@ -352,6 +353,28 @@ print("thesis (single runs): segcaps-pa - unet +0.0043, unet - segnet +0.1364, s
 # from 512 to 1024. No model finds a traffic sign (0.4 % of the test pixels, a few pixels
 # each at 128 × 128): with unweighted losses and a few hundred steps the rarest class is never
 # predicted, which alone holds every mIoU here below 5/6.
+
+# %% [markdown]
+# ## A longer run (results file)
+#
+# The seed table measures the models at this page's budget of 450 steps, where none of them
+# has converged. The same script, run with `--steps 3000` (one seed, whole 128 × 128 frames;
+# the two CapVec ablations left out to save time), wrote `results/segmentation_long.json`:
+
+# %%
+long_run = json.load(open(LONG_RESULTS))
+print("from", LONG_RESULTS, "| command:", long_run["command"], "| commit", long_run["git_hash"][:10])
+rows = [[r["model"], long_run["settings"]["steps"], *r["iou"], r["miou"]] for r in long_run["results"]]
+print(vs.format_table(rows, ["model", "steps", *SEMANTIC_CLASSES, "mIoU"]))
+LONG_FLOOR = 0.60  # segcaps-pa at 3,000 steps on held-out frames
+assert next(r["miou"] for r in long_run["results"] if r["model"] == "segcaps-pa") >= LONG_FLOOR
+
+# %% [markdown]
+# Six and a half times the steps lift every model, segcaps-pa most (to 0.619, ahead of U-Net
+# and SegNet here), and U-Net starts to find traffic signs while its road IoU drops. This is
+# one seed at one budget, so it shows how far the page's run is from convergence, not a
+# ranking: the gaps the seed table calls clear are the ones to trust. The thesis trains ten
+# times longer again (30,000 iterations).
 
 # %% [markdown]
 # ## Real frames: CamVid mapped to the six classes (Table 4.4)
