@@ -35,6 +35,7 @@ from thesislib.data import mot
 from thesislib.data.image_io import read_image
 from thesislib.data.kitti_labels import read_tracking_labels
 from thesislib.tasks import tracking as task
+from thesislib.tasks import tracking_study
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -182,8 +183,6 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _study(args: argparse.Namespace) -> int:
-    from thesislib.tasks import tracking_study
-
     utils.set_deterministic(True, threads=2)
     overrides = {k: v for k, v in dict(steps=args.steps, siam_steps=args.siam_steps, test_drives=args.test_drives,
                                        seed=args.seed).items() if v is not None}
