@@ -49,7 +49,7 @@ from thesislib.data import SEMANTIC_CLASSES, VEHICLE_TYPES, SynthRoad, camvid, k
 from thesislib.data.synthetic import CAMERA_HEIGHT, FRAME_RATE, SKY_DEPTH
 
 utils.seed_everything(SEED)
-utils.set_deterministic(True, threads=2)
+utils.set_deterministic(True, threads=utils.default_threads())
 synth = SynthRoad(seed=SEED, size=SIZE)
 synth
 

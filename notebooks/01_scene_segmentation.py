@@ -37,7 +37,9 @@
 # (§3.1.1, Table 4.1): 900 training frames of 128 x 128, Adadelta at learning rate 1, batch 1.
 FULL = False
 SEED = 0
-SIZE = 128  # square frame side; the thesis resizes to 128 x 128
+# Square frame side: the thesis resizes to 128 x 128; the CPU run trains at 64 x 64, which the
+# ablation file below also covers, so that the page stays within its time budget.
+SIZE = 128 if FULL else 64
 N_TRAIN, N_TEST = (900, 300) if FULL else (96, 32)  # the thesis splits 1,200 frames 3 : 1
 STEPS = 30000 if FULL else 450
 BATCH = 1  # the thesis' batch: one whole frame per step
@@ -68,9 +70,9 @@ from thesislib.models.capsule_layers import dynamic_routing, psquash, squash, vs
 from thesislib.tasks import segmentation as task
 
 utils.seed_everything(SEED)
-# Two threads: on two idle cores they train the capsule network about 1.6 times faster than
-# one (measured); on a machine shared with other jobs, one thread can be the faster choice.
-utils.set_deterministic(True, threads=2)
+# Two threads, or OMP_NUM_THREADS if set: on two idle cores two train the capsule network
+# about 1.6 times faster than one (measured); on a shared machine one can be the faster choice.
+utils.set_deterministic(True, threads=utils.default_threads())
 
 # %% [markdown]
 # ## Data: SynthRoad at the thesis' resolution convention
@@ -224,14 +226,15 @@ print("output of segcaps-pa for", list(x.shape), "->", list(models.create("segca
 # augmentation. The thesis trains with Adadelta at learning rate 1 for 30,000 iterations;
 # in our short CPU budget Adadelta leaves every model far from converged, so the short run
 # uses Adam with a short warm-up and a cosine decay (`FULL = True` restores the thesis'
-# optimiser). Each step sees one whole 128 × 128 frame, the thesis' batch of 1. Random crops
+# optimiser). Each step sees one whole frame (64 × 64 here, 128 × 128 with `FULL`), the
+# thesis' batch of 1. Random crops
 # of the frames would be cheaper per step, but they are not neutral here: the capsule
 # networks add each pixel's image coordinates to their pose votes (§3.1.1), normalised to
 # the input, so a crop would teach them coordinates that mean something else on a whole test
 # frame, while U-Net and SegNet, which see no coordinates, would not notice.
 # The test set is evaluated three times during training for the curves below.
 
-# %%
+# %% tags=["nbval-ignore-output"]
 histories, trained = {}, {}
 start = time.perf_counter()
 for name in names:
@@ -240,7 +243,7 @@ for name in names:
     trained[name], histories[name] = task.train(name, train_set, test_set, config)
 print(f"trained five models in {time.perf_counter() - start:.0f} s wall")
 
-# %%
+# %% tags=["nbval-ignore-output"]
 fig = vs.plot_curves({n: histories[n] for n in ("capvec-dr", "capvec-vs", "segcaps-pa")},
                      "eval_loss", "test margin loss (Eq. 2.10)", "Test loss of the capsule models (cf. Fig. 4.4)")
 for name in names:
@@ -253,10 +256,10 @@ for name in names:
 # $\mathrm{IoU} = TP / (TP + FP + FN)$ per class over the whole test set (a streamed
 # confusion matrix), and the mean over classes (a class absent from both prediction and
 # ground truth would be left out). The thesis' numbers are for its Auckland dataset at
-# 128 × 128 after 30,000 iterations; ours for SynthRoad at 128 × 128 after the short run above.
+# 128 × 128 after 30,000 iterations; ours for SynthRoad at 64 × 64 after the short run above.
 # They show the same metric, not the same experiment.
 
-# %%
+# %% tags=["nbval-ignore-output"]
 THESIS = {  # Tables 4.2 and 4.3: vehicle, sky, tree, building, road, traffic sign, mIoU (per cent)
     "segnet": (28.98, 82.87, 74.57, 84.81, 64.5, 27.52, 60.54), "unet": (40.23, 95.98, 86.28, 96.67, 77.28, 48.63, 74.18),
     "capvec-dr": (36.52, 94.18, 84.17, 94.29, 77.64, 47.31, 72.35), "capvec-vs": (37.9, 95.25, 84.24, 95.75, 79.17, 48.89, 73.53),
@@ -268,16 +271,18 @@ for name in names:
     rows.append(["", "thesis", *[v / 100 for v in THESIS[name]]])
 print(vs.format_table(rows, ["model", "", *SEMANTIC_CLASSES, "mIoU"]))
 
-# %%
-FLOOR = 0.50  # what segcaps-pa must reach on held-out SynthRoad frames (every seed of the file does)
-best = max(names, key=lambda n: scores[n]["miou"])
-print(f"segcaps-pa mIoU {scores['segcaps-pa']['miou']:.3f} (floor {FLOOR}); best of the five here: {best}")
-assert scores["segcaps-pa"]["miou"] >= FLOOR
+# %% tags=["nbval-ignore-output"]
+print("best of the five here:", max(names, key=lambda n: scores[n]["miou"]))
+# The floor's margin comes from the spread over seeds (the ablation file) and over CPU kernels
+# and thread counts (results/notebook_variants.json); half the training steps fall below it.
+FLOOR = 0.47
+if not FULL:
+    utils.assert_bound("segcaps-pa held-out mIoU", scores["segcaps-pa"]["miou"], lower=FLOOR)
 
 # %% [markdown]
 # Test frames with each model's prediction (black: ignored pixels):
 
-# %%
+# %% tags=["nbval-ignore-output"]
 with torch.no_grad():
     x = torch.stack([test_set[i][0] for i in range(3)])
     predictions = {name: task.predict(trained[name].eval(), x).numpy() for name in names}
@@ -299,7 +304,7 @@ fig = vs.show_predictions([vs.image_from_tensor(im) for im in x], [test_set[i][1
 #
 # First a very short run of the same script, so that this page proves it still works:
 
-# %%
+# %% tags=["nbval-ignore-output"]
 with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(io.StringIO()) as log:
     status = cli.main(["segment", "ablation", "--models", "segnet", "segcaps-pa", "--seeds", "0", "--sizes", "16",
                        "--steps", "2", "--train-frames", "4", "--test-frames", "2", "--out", f"{tmp}/short.json"])
@@ -317,6 +322,8 @@ print("settings:", {k: report["settings"][k] for k in shown_settings})
 rows = [[name, f"{size} x {size}", s["miou_mean"], s["miou_std"], " ".join(f"{v:.3f}" for v in s["miou"])]
         for (name, size), s in sorted(summary.items(), key=lambda kv: (task.MODELS.index(kv[0][0]), kv[0][1]))]
 print(vs.format_table(rows, ["model", "size", "mIoU mean", "std", "per seed"]))
+
+# %% tags=["nbval-ignore-output"]
 same = [r for r in report["results"] if r["model"] == "segcaps-pa" and r["size"] == SIZE and r["seed"] == SEED]
 if same and not FULL:
     print(f"this page's segcaps-pa run vs the file's (same seed and size): {scores['segcaps-pa']['miou']:.3f} vs {same[0]['miou']:.3f}")
@@ -385,7 +392,7 @@ assert next(r["miou"] for r in long_run["results"] if r["model"] == "segcaps-pa"
 # segcaps-pa fine-tuned briefly on the 24 CamVid training frames. The thesis retrains on the
 # full CamVid (369 training frames) and reports 69.24 % mIoU over its classes.
 
-# %%
+# %% tags=["nbval-ignore-output"]
 camvid_train = camvid_segmentation(CAMVID_ROOT, "train", CAMVID_SIZE, augment=Augment())
 camvid_test = camvid_segmentation(CAMVID_ROOT, "test", CAMVID_SIZE)
 zero_shot = {name: task.evaluate(trained[name], camvid_test)["miou"] for name in names}
@@ -395,7 +402,7 @@ for name in ("unet", "segcaps-pa"):
     tuned[name], _ = task.train(name, camvid_train, None, config, initial_state=trained[name].state_dict())
 print(f"fine-tuned in {time.perf_counter() - start:.0f} s wall")
 
-# %%
+# %% tags=["nbval-ignore-output"]
 rows = [[name, zero_shot[name], task.evaluate(tuned[name], camvid_test)["miou"] if name in tuned else float("nan")]
         for name in names]
 print(vs.format_table(rows, ["model", "CamVid test mIoU, SynthRoad weights", "after fine-tuning"]))

@@ -74,7 +74,7 @@ from thesislib.tasks import distance as task
 from thesislib.tasks import distance_ablation as ablation
 
 utils.seed_everything(SEED)
-utils.set_deterministic(True, threads=2)
+utils.set_deterministic(True, threads=utils.default_threads())
 overrides = {} if WIDTH is None else {"width": WIDTH}
 
 # %% [markdown]
@@ -234,7 +234,7 @@ print("loss terms at initialisation:", {k: round(v, 3) for k, v in terms.items()
 # (the detection chapter's recipe), which learns far faster than the thesis' constant rate in
 # a budget this short. `FULL = True` restores the thesis' settings.
 
-# %%
+# %% tags=["nbval-ignore-output"]
 config = dataclasses.replace(task.THESIS_TRAIN, max_steps=STEPS, batch_size=BATCH, optimizer=OPTIMIZER, lr=LR,
                              lr_schedule=SCHEDULE, warmup_steps=WARMUP, final_lr_ratio=0.05,
                              betas=(0.937, 0.999), seed=SEED, log_every=max(STEPS // 20, 1),
@@ -258,7 +258,7 @@ _ = viz_distance.plot_loss_terms(run.history)
 # and the RMSE (Eq. 3.41) is over the matched pairs; misses and false detections are counted
 # beside it. Both bin by the **true** distance: 0–10 m, 10–20 m, beyond 20 m.
 
-# %%
+# %% tags=["nbval-ignore-output"]
 result = task.evaluate_distance(run.model, val_set, conf_threshold=CONF, height_prior=height_prior)
 
 
@@ -280,6 +280,9 @@ print(f"vehicles {result.model['num_gt']}, matched {result.model['matched']}, mi
       f"false detections {result.model['false']}; mAP@0.5 {result.detection['map50']:.3f}")
 assert result.ranging["learnt"]["rmse"] < result.ranging["pinhole_height"]["rmse"], \
     "the learnt distances must beat the pinhole baseline"
+# A ceiling whose margin comes from the spread over seeds and CPU kernels (results/notebook_variants.json).
+if not FULL:
+    utils.assert_bound("learnt ranging RMSE at the true boxes (m)", result.ranging["learnt"]["rmse"], upper=4.0)
 
 # %% [markdown]
 # At the true boxes the learnt distance beats the box-height estimate, whose single height
@@ -292,7 +295,7 @@ assert result.ranging["learnt"]["rmse"] < result.ranging["pinhole_height"]["rmse
 # from seed to seed. At this budget that protocol says more about the detector than about
 # the ranging; the ranging at the true boxes is the comparison this page asserts.
 
-# %%
+# %% tags=["nbval-ignore-output"]
 _ = viz_distance.plot_error_vs_distance({"learnt": result.ranging["learnt"]["pairs"],
                                          "pinhole, box height": result.ranging["pinhole_height"]["pairs"],
                                          "pinhole, ground contact": result.ranging["pinhole_ground"]["pairs"]})
@@ -306,7 +309,7 @@ _ = viz_distance.plot_error_vs_distance({"learnt": result.ranging["learnt"]["pai
 # box, and the distance of the matched detection ("-": missed; a row without a true distance
 # is a false detection).
 
-# %%
+# %% tags=["nbval-ignore-output"]
 counts = [len(t["boxes"]) for t in result.targets]
 scenes = sorted(np.argsort(counts, kind="stable")[::-1][:3].tolist())
 cell = lambda v: "-" if v is None else f"{v:.1f}"  # noqa: E731
@@ -320,7 +323,7 @@ for i in scenes:
     for k, r in enumerate(rows, 1):
         print(f"  object {k:<3}{cell(r['true']):>8}{cell(r['learnt']):>9}{cell(r['pinhole']):>9}{cell(r['distances']):>10}")
 
-# %%
+# %% tags=["nbval-ignore-output"]
 images = [(val_set[i]["image"].permute(1, 2, 0).numpy() * 255).astype(np.uint8) for i in scenes]
 _ = viz_distance.show_distance_detections(images, [result.predictions[i] for i in scenes],
                                           [result.targets[i] for i in scenes],
@@ -335,7 +338,7 @@ _ = viz_distance.show_distance_detections(images, [result.predictions[i] for i i
 # only, so its detections and distances on real images are poor; this is the honest carry-over
 # of a few CPU minutes of synthetic training, not a KITTI result.
 
-# %%
+# %% tags=["nbval-ignore-output"]
 real = DetectionDataset(sample_path("kitti_object"), SIZE, distance="z", max_distance=MAX_DISTANCE)
 real_result = task.evaluate_distance(run.model, real, conf_threshold=CONF, height_prior=height_prior)
 

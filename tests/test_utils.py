@@ -215,3 +215,13 @@ def test_environment_info_fields():
     assert info["torch"] == torch.__version__ and info["numpy"] == np.__version__
     assert info["torch_threads"] == torch.get_num_threads() and info["cpu_count"] >= 1
     assert {"python", "platform", "git_hash"} <= info.keys()
+
+
+def test_default_threads_follows_omp_num_threads(monkeypatch):
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    assert utils.default_threads() == 2
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert utils.default_threads() == 1
+    monkeypatch.setenv("OMP_NUM_THREADS", "two")
+    with pytest.raises(ValueError, match="OMP_NUM_THREADS"):
+        utils.default_threads()

@@ -1,7 +1,8 @@
 """Small helpers every chapter uses: seeds, determinism, model size, provenance.
 
-Notebooks start with ``seed_everything(0); set_deterministic(threads=2)``; the tests do
-the same, so printed numbers are stable from run to run (DESIGN.md, "Determinism").
+Notebooks start with ``seed_everything(0); set_deterministic(threads=default_threads())``;
+the tests do the same, so printed numbers are stable from run to run on one machine
+(DESIGN.md, "Determinism"); across machines and thread counts trained numbers differ.
 ``count_parameters`` and ``count_flops`` give the "Params" and "GFLOPs" columns of the
 thesis' detector tables (Tables 4.7, 4.9, 5.1, 5.4). ``git_hash`` and
 ``environment_info`` go into every checkpoint and results file.
@@ -25,11 +26,14 @@ import torch.nn.functional as F
 from torch.overrides import TorchFunctionMode
 
 __all__ = [
+    "BOUND_CHECKS",
+    "assert_bound",
     "count_flops",
     "count_parameters",
     "environment_info",
     "git_hash",
     "seed_everything",
+    "default_threads",
     "set_deterministic",
 ]
 
@@ -77,6 +81,45 @@ def set_deterministic(enabled: bool = True, threads: int | None = None) -> None:
     torch.backends.cudnn.deterministic = enabled
     if threads is not None:
         torch.set_num_threads(threads)
+
+
+def default_threads(fallback: int = 2) -> int:
+    """The thread count notebooks and tests run torch with: ``OMP_NUM_THREADS`` if set, else 2.
+
+    Two threads suit the 2-core machines the book is budgeted for; a reader who sets
+    ``OMP_NUM_THREADS`` (to check the pages on one thread, or to use a bigger machine) gets
+    that count instead of having it silently overridden by ``torch.set_num_threads``.
+    """
+    value = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if not value:
+        return fallback
+    if not value.isdigit() or int(value) < 1:
+        raise ValueError(f"OMP_NUM_THREADS={value!r} is not a positive whole number of threads")
+    return int(value)
+
+
+#: Every ``assert_bound`` call of this process, in order: what a notebook asserted of its
+#: trained numbers. ``tests/notebook_variants.py`` reads it to measure the margins.
+BOUND_CHECKS: list[dict[str, Any]] = []
+
+
+def assert_bound(label: str, value: float, *, lower: float | None = None, upper: float | None = None) -> None:
+    """Assert that a number produced by training lies within ``[lower, upper]``, and print it.
+
+    A trained number changes with the CPU's kernels and the thread count, so notebooks do
+    not compare it digit by digit (nbval ignores the cell's output, see README, "Tests and
+    notebooks"); this assert holds it instead, with a margin chosen from the spread measured
+    over seeds and kernel settings. The check is recorded in ``BOUND_CHECKS`` first, so a
+    run that fails it still reports the value.
+    """
+    if lower is None and upper is None:
+        raise ValueError(f"assert_bound({label!r}): give lower, upper or both")
+    BOUND_CHECKS.append({"label": label, "value": float(value), "lower": lower, "upper": upper})
+    limits = " and ".join(f"{word} {bound}" for word, bound in (("floor", lower), ("ceiling", upper))
+                          if bound is not None)
+    print(f"{label}: {value:.3f} ({limits})")
+    assert lower is None or value >= lower, f"{label} {value:.4f} is below its floor {lower}"
+    assert upper is None or value <= upper, f"{label} {value:.4f} is above its ceiling {upper}"
 
 
 def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:

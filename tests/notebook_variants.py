@@ -1,0 +1,107 @@
+"""Measure how far a notebook's trained numbers move between machines, to set its asserted bounds.
+
+    .venv/bin/python tests/notebook_variants.py --out results/notebook_variants.json \\
+        --notebooks notebooks/01_scene_segmentation.ipynb ... --variants aten-default one-thread
+
+Training is not bit-reproducible across CPUs: other kernels (AVX-512 vs AVX2 vs plain C++),
+another thread count or another seed give other weights. Each variant below re-executes a
+notebook under one such change (environment variables, or a line appended to its
+``parameters`` cell, as papermill would inject it) and records every ``utils.assert_bound``
+the notebook makes, with the value it measured, even where the bound then fails. The
+``half-steps`` variant is the regression the bounds must catch: it should fail them.
+Results go to one JSON file, rewritten after every run (a rerun skips what is there), with
+the command, machine, versions and code state.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import nbformat
+import torch
+from nbclient import NotebookClient
+
+from thesislib import utils
+
+#: name -> (environment overrides, lines appended to the parameters cell)
+VARIANTS = {
+    "default": ({}, ""),
+    "aten-default": ({"ATEN_CPU_CAPABILITY": "default", "ONEDNN_MAX_CPU_ISA": "SSE41"}, ""),
+    "one-thread": ({"OMP_NUM_THREADS": "1"}, ""),
+    "seed-1": ({}, "SEED = 1"),
+    "half-steps": ({}, "for _name in ('STEPS', 'DET_STEPS', 'SIAM_STEPS'):\n"
+                       "    if _name in globals():\n        globals()[_name] //= 2"),
+}
+REPORT = "import json\nfrom thesislib import utils\nprint('BOUND_CHECKS=' + json.dumps(utils.BOUND_CHECKS))"
+
+
+def run_variant(path: Path, variant: str, timeout: int, store: bool = False) -> dict:
+    env_overrides, injected = VARIANTS[variant]
+    notebook = nbformat.read(path, as_version=4)
+    for index, cell in enumerate(notebook.cells):
+        if "parameters" in cell.metadata.get("tags", []):
+            if injected:
+                notebook.cells.insert(index + 1, nbformat.v4.new_code_cell(injected))
+            break
+    else:
+        raise ValueError(f"{path}: no cell tagged 'parameters' to inject {injected!r} after")
+    notebook.cells.append(nbformat.v4.new_code_cell(REPORT))
+    saved = {k: os.environ.get(k) for k in env_overrides}
+    os.environ.update(env_overrides)  # the kernel inherits this process' environment
+    start = time.perf_counter()
+    try:
+        NotebookClient(notebook, timeout=timeout, allow_errors=True, kernel_name="python3",
+                       resources={"metadata": {"path": str(path.parent)}}).execute()
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+    seconds = time.perf_counter() - start
+    errors = [o.get("evalue", "") for c in notebook.cells if c.cell_type == "code"
+              for o in c.outputs if o.get("output_type") == "error"]
+    printed = "".join(o.get("text", "") for o in notebook.cells[-1].outputs if o.get("output_type") == "stream")
+    if store and variant == "default" and not errors:  # the committed outputs: the run as a reader gets it
+        notebook.cells.pop()
+        nbformat.write(notebook, path)
+    checks = json.loads(printed.split("BOUND_CHECKS=", 1)[1]) if "BOUND_CHECKS=" in printed else []
+    return {"notebook": path.name, "variant": variant, "env": env_overrides, "injected": injected,
+            "seconds": round(seconds, 1), "checks": checks, "errors": errors}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--notebooks", nargs="+", type=Path, required=True)
+    parser.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=list(VARIANTS))
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--timeout", type=int, default=1800, help="seconds per cell")
+    parser.add_argument("--store", action="store_true",
+                        help="write the 'default' run's outputs into the notebook (what `make notebooks` does)")
+    args = parser.parse_args(argv)
+    report = json.loads(args.out.read_text()) if args.out.exists() else {
+        "command": "python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
+        "environment": {**utils.environment_info(), "cpu_capability": torch.backends.cpu.get_cpu_capability()},
+        "git_hash": utils.git_hash(), "runs": []}
+    done = {(r["notebook"], r["variant"]) for r in report["runs"]}
+    for variant in args.variants:
+        for path in args.notebooks:
+            if (path.name, variant) in done:
+                continue
+            run = run_variant(path, variant, args.timeout, args.store)
+            report["runs"].append(run)
+            tmp = args.out.with_suffix(".tmp")
+            tmp.write_text(json.dumps(report, indent=1))
+            tmp.replace(args.out)  # atomic: an interrupted run keeps the file whole
+            values = ", ".join(f"{c['label']} {c['value']:.3f}" for c in run["checks"])
+            print(f"{path.name} [{variant}] {run['seconds']:.0f} s: {values}; {len(run['errors'])} errors",
+                  flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
