@@ -22,12 +22,13 @@ book: setup
 	$(VENV)/bin/jupyter-book build -W -n --keep-going .
 
 # After an intended change to a notebook's .py: pair, execute and store the outputs that
-# nbval compares against (see README, "Changing a notebook").
+# nbval compares against, then compact them (see README, "Changing a notebook").
 notebooks: setup
 	$(VENV)/bin/jupytext --sync notebooks/*.py
 	for nb in notebooks/*.ipynb; do \
 	  $(VENV)/bin/jupyter nbconvert --to notebook --execute --inplace --ExecutePreprocessor.timeout=900 $$nb || exit 1; \
 	done
+	$(PY) tests/compact_notebooks.py notebooks/*.ipynb
 	$(VENV)/bin/jupytext --sync notebooks/*.py
 
 clean:

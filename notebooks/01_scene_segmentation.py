@@ -371,17 +371,20 @@ print("thesis (single runs): segcaps-pa - unet +0.0043, unet - segnet +0.1364, s
 # %%
 long_run = json.load(open(LONG_RESULTS))
 print("from", LONG_RESULTS, "| command:", long_run["command"], "| commit", long_run["git_hash"][:10])
-rows = [[r["model"], long_run["settings"]["steps"], *r["iou"], r["miou"]] for r in long_run["results"]]
-print(vs.format_table(rows, ["model", "steps", *SEMANTIC_CLASSES, "mIoU"]))
+steps_ratio = long_run["settings"]["steps"] / report["settings"]["steps"]
+rows = [[r["model"], long_run["settings"]["steps"], *r["iou"], r["miou"], r["miou"] - summary[(r["model"], r["size"])]["miou_mean"]]
+        for r in long_run["results"]]
+print(vs.format_table(rows, ["model", "steps", *SEMANTIC_CLASSES, "mIoU", "gain"]))
+print(f"gain: over the same model's seed mean in the seed table at the same size ({steps_ratio:.1f} times fewer steps)")
 LONG_FLOOR = 0.60  # segcaps-pa at 3,000 steps on held-out frames
 assert next(r["miou"] for r in long_run["results"] if r["model"] == "segcaps-pa") >= LONG_FLOOR
 
 # %% [markdown]
-# Six and a half times the steps lift every model, segcaps-pa most (to 0.619, ahead of U-Net
-# and SegNet here), and U-Net starts to find traffic signs while its road IoU drops. This is
-# one seed at one budget, so it shows how far the page's run is from convergence, not a
-# ranking: the gaps the seed table calls clear are the ones to trust. The thesis trains ten
-# times longer again (30,000 iterations).
+# The gain column says how much the longer run lifts each model over its seed mean at the
+# seed table's budget, and the per-class columns where (the traffic-sign column shows which
+# model starts to find the rarest class). This is one seed at one budget, so it shows
+# how far the page's run is from convergence, not a ranking: the gaps the seed table calls
+# clear are the ones to trust. The thesis trains ten times longer again (30,000 iterations).
 
 # %% [markdown]
 # ## Real frames: CamVid mapped to the six classes (Table 4.4)
@@ -390,7 +393,7 @@ assert next(r["miou"] for r in long_run["results"] if r["model"] == "segcaps-pa"
 # Sky, Tree, Building, Road and SignSymbol to the six classes and ignores the rest
 # (`thesislib.data.camvid`). First the SynthRoad-trained models as they are, then U-Net and
 # segcaps-pa fine-tuned briefly on the 24 CamVid training frames. The thesis retrains on the
-# full CamVid (369 training frames) and reports 69.24 % mIoU over its classes.
+# full CamVid (367 training frames in SegNet's version) and reports 69.24 % mIoU over its classes.
 
 # %% tags=["nbval-ignore-output"]
 camvid_train = camvid_segmentation(CAMVID_ROOT, "train", CAMVID_SIZE, augment=Augment())

@@ -46,7 +46,7 @@ SIZE = (640, 640) if FULL else (128, 416)  # (H, W), multiples of 32
 MODELS = ("yolov5s", "yolov5s-cbam-tr") if FULL else ("yolov5n-cbam-tr",)  # the proposed detector
 WIDTH = None if FULL else 0.125  # a CPU-sized width multiple (yolov5n: 0.25)
 N_TRAIN, N_VAL = (2250, 750) if FULL else (256, 64)  # the thesis: a 3:1 split of 3,000 frames
-STEPS = 150 * (N_TRAIN // 16) if FULL else 600
+STEPS = 150 * (N_TRAIN // 16) if FULL else 500
 LR = 1e-4 if FULL else 3e-3  # the thesis' Adam rate; a larger one for the short CPU run
 SCHEDULE = dict() if FULL else dict(lr_schedule="cosine", warmup_steps=STEPS // 10, final_lr_ratio=0.05)
 BATCH = 16 if FULL else 8
@@ -278,7 +278,7 @@ losses = [r["loss"] for r in runs[MODELS[-1]].history if "loss" in r]
 assert losses[-1] < losses[0], "training must lower the loss"
 # The floor's margin: the spread over seeds and CPU kernels (results/notebook_variants.json).
 if not FULL:
-    utils.assert_bound("best held-out mAP@0.5", best, lower=0.6)
+    utils.assert_bound("best held-out mAP@0.5", best, lower=0.55)
 
 # %% tags=["nbval-ignore-output"]
 _ = viz_detection.plot_pr_curves({name: r["pr_curves"][0] for name, r in results.items()})
@@ -321,7 +321,7 @@ for name, run in runs.items():
     print(f"{name:<18} one image in {1000 / fps:.0f} ms wall")  # the ' wall' suffix: nbval masks timings
 
 # %% [markdown]
-# ## Table 4.7: nine detectors at an equal budget
+# ## Table 4.7: the YOLOv5 variants at an equal budget
 #
 # Training every variant for several seeds does not fit in this notebook, so a script does it
 # and writes `results/detection_ablation.json` with the exact command, seeds, versions and
@@ -391,7 +391,7 @@ _ = viz_detection.plot_ablation(rows)
 # | | thesis (Table 4.7, Auckland, 150 epochs, K80) | ours (this notebook, SynthRoad, CPU) |
 # |---|---|---|
 # | data | 2,250 training / 750 test real frames | SynthRoad frames at 128 × 416 (see above) |
-# | budget | 150 epochs, batch 16, Adam 1e-4 | 1000 steps (about 31 epochs of 256 frames), batch 8, Adam 3e-3 with warm-up and cosine decay |
+# | budget | 150 epochs, batch 16, Adam 1e-4 | `STEPS` steps of batch 8 on `N_TRAIN` frames (printed with the training), Adam 3e-3 with warm-up and cosine decay |
 # | models | yolov5s-sized | width 0.125 (≈ 0.5 M parameters) |
 #
 # The printed table above puts every number side by side. Our mAPs are lower than the

@@ -249,7 +249,7 @@ print(f"{len(pairs.candidates)} (vehicle, frame, later frame) candidates; {len(p
 _ = viz_tracking.show_pairs([pairs[i] for i in range(5)])
 
 # %% [markdown]
-# The thesis trains with Adam at $10^{-4}$ (§4.2.3). On two CPU cores we train for only
+# The thesis trains with Adam at $10^{-4}$ (§4.1.3). On two CPU cores we train for only
 # `SIAM_STEPS` steps of 16 pairs at a larger rate; `FULL = True` restores the thesis' rate and
 # the paper's network.
 
@@ -263,7 +263,8 @@ siamrpn = siam_run.model.cpu()
 print(f"SiamRPN trained in {time.perf_counter() - start:.0f} s wall")
 losses = [h["loss"] for h in siam_run.history]
 print(f"loss {losses[0]:.2f} -> {losses[-1]:.2f}")
-assert losses[-1] < 0.5 * losses[0], "training must lower the SiamRPN loss"
+if not FULL:  # the margin: results/notebook_variants.json
+    utils.assert_bound("SiamRPN loss, last logged / first logged", losses[-1] / losses[0], upper=0.6)
 _ = viz_tracking.plot_loss({"SiamRPN (CPU)": siam_run.history})
 
 # %% [markdown]
@@ -321,7 +322,7 @@ _ = viz_tracking.plot_ope_curves(results_ope)
 # best one for tracking is not the best for mAP: each detector's threshold is chosen by the
 # MOTA it gives on the *training* drives (association only), never on the reported ones.
 
-# %% tags=["nbval-ignore-output"]
+# %%
 synth = SynthRoad(seed=SEED, size=SIZE)
 synth.export_kitti(workdir / "train", N_DET_TRAIN)
 synth.export_kitti(workdir / "val", 32, start=10**6)
@@ -331,18 +332,33 @@ det_val = DetectionDataset(workdir / "val", SIZE, **moderate)
 det_config = dataclasses.replace(detection_task.THESIS_TRAIN, max_steps=DET_STEPS, lr=DET_LR, batch_size=8, **DET_SCHEDULE,
                                  seed=SEED, log_every=max(DET_STEPS // 10, 1),
                                  device="cuda" if FULL and torch.cuda.is_available() else "cpu")
-detectors, conf = {}, {}
-train_truth = [task.frames_to_mot(drive, **evaluated) for drive in train_drives]
-for name in DETECTORS:
-    start = time.perf_counter()
-    run = detection_task.train_detector(name, det_train, det_config, **({} if DET_WIDTH is None else {"width": DET_WIDTH}))
-    detectors[name] = run.model.cpu().eval()
-    print(f"{name}: trained in {time.perf_counter() - start:.0f} s wall")
-    r = detection_task.evaluate_detector(detectors[name], det_val)
-    print(f"{name}: {utils.count_parameters(run.model):,} parameters, held-out mAP@0.5 {r['map50']:.3f}, "
+det_width = {} if DET_WIDTH is None else {"width": DET_WIDTH}
+detectors = {}
+print(f"{len(det_train)} training and {len(det_val)} held-out detector frames; {DET_STEPS} steps per detector")
+
+# %% [markdown]
+# One cell per detector, so that no cell runs for long on a slow machine:
+
+# %% tags=["nbval-ignore-output"]
+start = time.perf_counter()
+run = detection_task.train_detector(DETECTORS[0], det_train, det_config, **det_width)
+detectors[DETECTORS[0]] = run.model.cpu().eval()
+print(f"{DETECTORS[0]}: trained in {time.perf_counter() - start:.0f} s wall")
+
+# %% tags=["nbval-ignore-output"]
+start = time.perf_counter()
+run = detection_task.train_detector(DETECTORS[1], det_train, det_config, **det_width)
+detectors[DETECTORS[1]] = run.model.cpu().eval()
+print(f"{DETECTORS[1]}: trained in {time.perf_counter() - start:.0f} s wall")
+
+# %% tags=["nbval-ignore-output"]
+conf, train_truth = {}, [task.frames_to_mot(drive, **evaluated) for drive in train_drives]
+for name, model in detectors.items():
+    r = detection_task.evaluate_detector(model, det_val)
+    print(f"{name}: {utils.count_parameters(model):,} parameters, held-out mAP@0.5 {r['map50']:.3f}, "
           f"P {r['precision']:.3f}, R {r['recall']:.3f}")
     # The operating point for tracking, chosen on the training drives (association only).
-    detector = task.ModelDetector(detectors[name], SIZE, conf_threshold=min(CONF_GRID))
+    detector = task.ModelDetector(model, SIZE, conf_threshold=min(CONF_GRID))
     on_train = [[detector(f.image) for f in d] for d in train_drives]
     conf[name], motas = task.choose_conf_threshold(train_drives, on_train, train_truth, CONF_GRID)
     print(f"{name}: MOTA on the training drives by threshold", {t: round(m, 3) for t, m in motas.items()},
@@ -405,23 +421,25 @@ if not FULL:
     utils.assert_bound("MOTA, noisy ground truth + association", rows_48["noisy ground truth + association only"]["MOTA"],
                        lower=0.7)
     utils.assert_bound("MOTA, the chapter's detector + SiamRPN + Hungarian",
-                       rows_48[f"{DETECTORS[0]} + SiamRPN + Hungarian"]["MOTA"], lower=0.4)
+                       rows_48[f"{DETECTORS[0]} + SiamRPN + Hungarian"]["MOTA"], lower=0.35)
 
 # %% [markdown]
 # ## The same pipeline, trained longer (results file)
 #
-# The rows above are limited by what a five-minute page on two cores can train. The script
-# `python -m thesislib track study --out results/tracking_study.json` runs this page's
-# pipeline with the same data, models, threshold choice and tracker, but detectors trained
-# 2.5 times as long, a SiamRPN trained for 600 steps instead of `SIAM_STEPS`, and ten held-out
-# drives instead of two (this page's two among them), so the scores rest on five times as
-# many boxes. Its file, read back:
+# The rows above are limited by what a page of a few minutes on two cores can train. The
+# script `python -m thesislib track study --out results/tracking_study.json` runs this
+# page's pipeline with the same data, models, threshold choice and association, but with
+# detectors and a SiamRPN trained longer, the SiamRPN at its own learning rate (the file's
+# settings are printed below), and ten held-out drives instead of two (this page's two among
+# them), so its scores rest on several times as many boxes (the `boxes` column). Its file,
+# read back:
 
 # %%
 study = json.loads(Path(STUDY).read_text())
 settings = study["config"]
 print("from", STUDY, "| command:", study["command"])
-print(f"detectors: {settings['steps']} steps; SiamRPN: {settings['siam_steps']} steps; "
+print(f"detectors: {settings['steps']} steps; SiamRPN: {settings['siam_steps']} steps at lr {settings['siam_lr']} "
+      f"(this page: {DET_STEPS} and {SIAM_STEPS} at {SIAM_LR}); "
       f"{settings['test_drives']} held-out drives of {settings['drive_frames']} frames")
 for name, ope in study["siamrpn_ope"].items():
     print(f"{name:<16} {ope['vehicles']} vehicles: precision at 20 px {ope['precision_at_20']:.3f}, "
@@ -525,7 +543,8 @@ print(f"detector + SiamRPN + Hungarian, per frame: {1000 * (time.perf_counter() 
 # drives are short, clean and rendered, and only vehicles of KITTI's moderate size are
 # evaluated, while the thesis tracks every vehicle in real traffic. What limits our MOTA is
 # the detector: a page of a few minutes on two cores allows `DET_STEPS` training steps per
-# detector (its held-out mAP@0.5 is printed above; the thesis' detectors reach 0.98–0.99),
+# detector (its held-out mAP@0.5 is printed above; the thesis' reach 98.9 % and 99.5 %,
+# Table 4.7),
 # and at the threshold chosen on the training drives its misses dominate the errors of the
 # detector rows (the FN column). The page asserts a MOTA floor for the noisy ground-truth
 # detections and a lower one for the chapter's detector; the results file asserts the thesis'

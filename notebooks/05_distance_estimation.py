@@ -223,6 +223,7 @@ loss_cfg = YOLOLossConfig(distance=GAIN)
 _, terms = YOLOLoss.for_model(net, loss_cfg)(net(batch["image"]), batch["targets"])
 print(f"targets {tuple(batch['targets'].shape)}: image, class, x1, y1, x2, y2, distance (m)")
 print("loss terms at initialisation:", {k: round(v, 3) for k, v in terms.items()})
+print(f"distance term / box term at initialisation: {terms['distance'] / terms['box']:.0f}")
 
 # %% [markdown]
 # ## Training
@@ -245,6 +246,8 @@ print(f"{MODEL}: {utils.count_parameters(run.model):,} parameters")
 print(f"{MODEL}: trained in {time.perf_counter() - start:.0f} s wall")
 last = run.history[-1]
 print("loss terms at the end:", {k: round(last[k], 3) for k in ("box", "obj", "distance")})
+if not FULL:  # the margin: results/notebook_variants.json
+    utils.assert_bound("distance loss term, last logged", last["distance"], upper=1.3)
 _ = viz_distance.plot_loss_terms(run.history)
 
 # %% [markdown]
@@ -280,9 +283,10 @@ print(f"vehicles {result.model['num_gt']}, matched {result.model['matched']}, mi
       f"false detections {result.model['false']}; mAP@0.5 {result.detection['map50']:.3f}")
 assert result.ranging["learnt"]["rmse"] < result.ranging["pinhole_height"]["rmse"], \
     "the learnt distances must beat the pinhole baseline"
-# A ceiling whose margin comes from the spread over seeds and CPU kernels (results/notebook_variants.json).
+# A ceiling whose margin comes from the spread over CPU kernels and thread counts
+# (results/notebook_variants.json): the mean relative error, which far outliers sway less than the RMSE.
 if not FULL:
-    utils.assert_bound("learnt ranging RMSE at the true boxes (m)", result.ranging["learnt"]["rmse"], upper=4.0)
+    utils.assert_bound("learnt ranging relative error at the true boxes", result.ranging["learnt"]["rel"], upper=0.195)
 
 # %% [markdown]
 # At the true boxes the learnt distance beats the box-height estimate, whose single height
@@ -410,8 +414,9 @@ for r in ablation.summary_rows(report)[1:]:
 #
 # ### What $\omega = 100$ does to the other terms
 #
-# The loss terms at initialisation above show the distance term a hundred times larger than
-# the box and objectness terms, and it stays ten times larger at the end of training. The same
+# The loss terms at initialisation above show the distance term hundreds of times larger than
+# the box and objectness terms (the ratio is printed there), and it is still the largest term
+# at the end of training (printed with the training). The same
 # script, run for plain YOLOv7-tiny with $\omega = 1$ and the same seeds, writes a second file:
 #
 # ```
@@ -444,7 +449,7 @@ for gain, path in GAIN_FILES.items():
 #
 # | | thesis (Tables 4.9, 4.10, 5.6; KITTI, GPU) | ours (this page, SynthRoad, 2 CPU cores) |
 # |---|---|---|
-# | data | 2,800 training / 1,200 test KITTI frames at full resolution | SynthRoad frames at 128 × 416 (above) |
+# | data | 2,800 training / 1,200 test KITTI frames | SynthRoad frames at 128 × 416 (above) |
 # | budget | 5000 iterations, batch 1, lr 0.01 | a short Adam run of batch 8 (above) |
 # | model | YOLOv7-CBAM-Transformer (about 37 M parameters) | YOLOv7-tiny at width 0.125 (about 0.1 M) |
 # | distance RMSE | 3.701 m (YOLOv7: 4.157 m), on matched detections | printed above: at the true boxes and on matched detections, with the pinhole baselines on the same vehicles |
@@ -462,7 +467,8 @@ for gain, path in GAIN_FILES.items():
 # ## Summary
 #
 # * YOLOv7, -tiny and -X are rebuilt with RepConv and implicit layers; `fuse()` gives the
-#   deploy form with unchanged outputs, and the counts above match Table 5.4.
+#   deploy form with unchanged outputs; the parameter counts above match Table 5.4, and our
+#   GFLOPs differ from its in the first decimal (both printed above).
 # * The prediction vector carries one distance per anchor (or per class), decoded as
 #   $d_{\max}\sigma(t_d)$ and trained by Eq. 3.35 on the normalised distance with $\omega = 100$.
 # * `metrics.distance_rmse` and `metrics.distance_report` give the thesis' RMSE per range

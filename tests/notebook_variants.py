@@ -15,8 +15,11 @@ the command, machine, versions and code state.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
+import re
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -24,24 +27,65 @@ from pathlib import Path
 import nbformat
 import torch
 from nbclient import NotebookClient
+from nbval.plugin import coalesce_streams, get_sanitize_patterns
 
 from thesislib import utils
 
 #: name -> (environment overrides, lines appended to the parameters cell)
 VARIANTS = {
     "default": ({}, ""),
-    "aten-default": ({"ATEN_CPU_CAPABILITY": "default", "ONEDNN_MAX_CPU_ISA": "SSE41"}, ""),
+    # ATen's scalar C++ kernels instead of its AVX2/AVX-512 ones (oneDNN's convolutions stay vectorised:
+    # capping those too makes a page several times slower)
+    "aten-default": ({"ATEN_CPU_CAPABILITY": "default"}, ""),
     "one-thread": ({"OMP_NUM_THREADS": "1"}, ""),
     "seed-1": ({}, "SEED = 1"),
     "half-steps": ({}, "for _name in ('STEPS', 'DET_STEPS', 'SIAM_STEPS'):\n"
                        "    if _name in globals():\n        globals()[_name] //= 2"),
 }
+SANITIZE = Path(__file__).with_name("nbval_sanitize.cfg")
 REPORT = "import json\nfrom thesislib import utils\nprint('BOUND_CHECKS=' + json.dumps(utils.BOUND_CHECKS))"
+
+
+def _comparable(outputs, patterns) -> list[str]:
+    """A cell's outputs as nbval compares them: streams merged, text sanitised, images left out."""
+    texts = []
+    for output in coalesce_streams([nbformat.from_dict(o) for o in outputs]):
+        text = output.get("text") if output.get("output_type") == "stream" else output.get("data", {}).get("text/plain")
+        if text is not None:
+            for regex, replace in patterns:
+                text = re.sub(regex, replace, text)
+            texts.append(text)
+    return texts
+
+
+def compared_cells_that_differ(stored, executed) -> list[int]:
+    """Indices of the code cells nbval compares (not tagged nbval-ignore-output) whose outputs in
+    ``executed`` differ from ``stored``: where a machine changed what should not change."""
+    patterns = get_sanitize_patterns(SANITIZE.read_text())
+    stored_code = [c for c in stored.cells if c.cell_type == "code"]
+    executed_code = [c for c in executed.cells if c.cell_type == "code" and c.source != REPORT]
+    executed_code = [c for c in executed_code if c.source not in {v[1] for v in VARIANTS.values() if v[1]}]
+    return [i for i, (a, b) in enumerate(zip(stored_code, executed_code))
+            if "nbval-ignore-output" not in a.metadata.get("tags", [])
+            and _comparable(a.outputs, patterns) != _comparable(b.outputs, patterns)]
+
+
+def code_state() -> str:
+    """``git describe --always --dirty`` of the checkout, with a hash of the diff when dirty, so a
+    run never claims a commit older than the code (notebooks included) that it executed."""
+    root = Path(__file__).resolve().parent.parent
+    describe = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=root, capture_output=True, text=True)
+    state = describe.stdout.strip() or "unknown"
+    if state.endswith("-dirty"):
+        diff = subprocess.run(["git", "diff", "HEAD"], cwd=root, capture_output=True).stdout
+        state += f" (diff sha256 {hashlib.sha256(diff).hexdigest()[:16]})"
+    return state
 
 
 def run_variant(path: Path, variant: str, timeout: int, store: bool = False) -> dict:
     env_overrides, injected = VARIANTS[variant]
     notebook = nbformat.read(path, as_version=4)
+    stored = nbformat.read(path, as_version=4)
     for index, cell in enumerate(notebook.cells):
         if "parameters" in cell.metadata.get("tags", []):
             if injected:
@@ -50,6 +94,7 @@ def run_variant(path: Path, variant: str, timeout: int, store: bool = False) -> 
     else:
         raise ValueError(f"{path}: no cell tagged 'parameters' to inject {injected!r} after")
     notebook.cells.append(nbformat.v4.new_code_cell(REPORT))
+    code = code_state()  # before the run: a stored run rewrites the notebook
     saved = {k: os.environ.get(k) for k in env_overrides}
     os.environ.update(env_overrides)  # the kernel inherits this process' environment
     start = time.perf_counter()
@@ -70,8 +115,9 @@ def run_variant(path: Path, variant: str, timeout: int, store: bool = False) -> 
         notebook.cells.pop()
         nbformat.write(notebook, path)
     checks = json.loads(printed.split("BOUND_CHECKS=", 1)[1]) if "BOUND_CHECKS=" in printed else []
-    return {"notebook": path.name, "variant": variant, "env": env_overrides, "injected": injected,
-            "seconds": round(seconds, 1), "checks": checks, "errors": errors}
+    differ = [] if variant == "default" else compared_cells_that_differ(stored, notebook)
+    return {"notebook": path.name, "variant": variant, "code": code, "env": env_overrides, "injected": injected,
+            "seconds": round(seconds, 1), "checks": checks, "errors": errors, "compared_cells_that_differ": differ}
 
 
 def main(argv=None) -> int:
@@ -98,8 +144,8 @@ def main(argv=None) -> int:
             tmp.write_text(json.dumps(report, indent=1))
             tmp.replace(args.out)  # atomic: an interrupted run keeps the file whole
             values = ", ".join(f"{c['label']} {c['value']:.3f}" for c in run["checks"])
-            print(f"{path.name} [{variant}] {run['seconds']:.0f} s: {values}; {len(run['errors'])} errors",
-                  flush=True)
+            print(f"{path.name} [{variant}] {run['seconds']:.0f} s: {values}; {len(run['errors'])} errors; "
+                  f"compared cells that differ: {run['compared_cells_that_differ']}", flush=True)
     return 0
 
 

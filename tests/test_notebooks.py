@@ -46,3 +46,90 @@ def test_committed_outputs_are_from_one_full_run(source):
     assert sum(len(c.outputs) for c in code) > 0, f"{source.name}: no outputs stored"
     errors = [o for c in code for o in c.outputs if o.get("output_type") == "error"]
     assert not errors, f"{source.name}: stored outputs contain an error"
+
+
+MAX_NOTEBOOK_BYTES = 2_000_000  # issue 13: a re-execution must not grow the repository by much
+
+
+@pytest.mark.parametrize("source", SOURCES, ids=lambda p: p.name)
+def test_stored_notebook_is_compact(source):
+    paired = source.with_suffix(".ipynb")
+    size = paired.stat().st_size
+    assert size <= MAX_NOTEBOOK_BYTES, (
+        f"{paired.name} stores {size / 1e6:.1f} MB of outputs (at most {MAX_NOTEBOOK_BYTES / 1e6:.0f} MB): "
+        "run `make notebooks`, which compacts them (tests/compact_notebooks.py)")
+    notebook = nbformat.read(paired, as_version=4)
+    for index, cell in enumerate(c for c in notebook.cells if c.cell_type == "code"):
+        streams = [o for o in cell.outputs if o.get("output_type") == "stream"]
+        assert len({o.name for o in streams}) == len(streams), (
+            f"{paired.name}, code cell {index}: streams not merged (tests/compact_notebooks.py)")
+        assert not any("\r" in o.text.rstrip("\r") for o in streams), (
+            f"{paired.name}, code cell {index}: a progress bar is stored with its intermediate states")
+
+
+@pytest.mark.parametrize("source", SOURCES, ids=lambda p: p.name)
+def test_outputs_are_masked_one_way(source):
+    """What training produces is masked by the cell tag ``nbval-ignore-output`` only (README,
+    "Tests and notebooks"): one mechanism, visible in the .py source, never a comment marker."""
+    text = source.read_text()
+    for marker in ("NBVAL_IGNORE_OUTPUT", "NBVAL_SKIP", "NBVAL_CHECK_OUTPUT", "PYTEST_VALIDATE_IGNORE_OUTPUT"):
+        assert f"# {marker}" not in text, f"{source.name} uses the comment marker {marker}: tag the cell instead"
+    notebook = jupytext.read(source)
+    tagged = [c for c in notebook.cells if "nbval-ignore-output" in c.metadata.get("tags", [])]
+    trains = any("assert_bound" in c.source for c in notebook.cells)
+    assert not trains or tagged, f"{source.name} asserts trained bounds but masks no output"
+    for cell in notebook.cells:
+        if "assert_bound" in cell.source:
+            assert cell in tagged, f"{source.name}: a cell asserting a trained bound is compared digit by digit"
+
+
+def _png(width=64, height=48):
+    import base64
+    import io
+
+    import numpy as np
+    from PIL import Image
+    rng = np.random.default_rng(0)
+    pixels = (rng.random((height, width, 3)) * 255).astype("uint8")
+    buffer = io.BytesIO()
+    Image.fromarray(pixels).save(buffer, format="PNG")
+    return base64.b64encode(buffer.getvalue()).decode("ascii")
+
+
+def test_compaction_keeps_final_progress_state_and_image_size(tmp_path):
+    import base64
+    import io
+
+    from PIL import Image
+
+    import compact_notebooks
+    cell = nbformat.v4.new_code_cell("train()")
+    cell.outputs = [nbformat.v4.new_output("stream", name="stderr", text="train:  10%|#  | 1/10\r"),
+                    nbformat.v4.new_output("stream", name="stderr", text="train: 100%|###| 10/10\n"),
+                    nbformat.v4.new_output("display_data", data={"image/png": _png(), "text/plain": "<Figure>"})]
+    path = tmp_path / "n.ipynb"
+    nbformat.write(nbformat.v4.new_notebook(cells=[cell]), path)
+    compact_notebooks.compact(path)
+    outputs = nbformat.read(path, as_version=4).cells[0].outputs
+    assert [o.get("text") for o in outputs if o.output_type == "stream"] == ["train: 100%|###| 10/10\n"]
+    image = Image.open(io.BytesIO(base64.b64decode(outputs[-1]["data"]["image/png"])))
+    assert image.size == (64, 48)
+
+
+def test_variants_flag_only_compared_cells_that_changed():
+    import notebook_variants
+
+    def notebook(trained, counted, bar, tagged=True):
+        cells = [nbformat.v4.new_code_cell("count()"), nbformat.v4.new_code_cell("train()")]
+        cells[0].outputs = [nbformat.v4.new_output("stream", name="stdout", text=f"{counted} parameters\n"),
+                            nbformat.v4.new_output("stream", name="stderr", text=f"train: {bar}%|#| 1/1\n")]
+        cells[1].outputs = [nbformat.v4.new_output("stream", name="stdout", text=f"mIoU {trained}\n")]
+        if tagged:
+            cells[1].metadata["tags"] = ["nbval-ignore-output"]
+        return nbformat.v4.new_notebook(cells=cells)
+
+    stored = notebook(0.52, 100, 100)
+    assert notebook_variants.compared_cells_that_differ(stored, notebook(0.43, 100, 37)) == []
+    assert notebook_variants.compared_cells_that_differ(stored, notebook(0.52, 101, 100)) == [0]
+    assert notebook_variants.compared_cells_that_differ(notebook(0.52, 100, 100, tagged=False),
+                                                        notebook(0.43, 100, 100)) == [1]

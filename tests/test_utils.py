@@ -225,3 +225,14 @@ def test_default_threads_follows_omp_num_threads(monkeypatch):
     monkeypatch.setenv("OMP_NUM_THREADS", "two")
     with pytest.raises(ValueError, match="OMP_NUM_THREADS"):
         utils.default_threads()
+
+
+def test_assert_bound_records_before_it_fails(capsys, monkeypatch):
+    monkeypatch.setattr(utils, "BOUND_CHECKS", [])
+    utils.assert_bound("mIoU", 0.52, lower=0.47)
+    assert "mIoU: 0.520 (floor 0.47)" in capsys.readouterr().out
+    with pytest.raises(AssertionError, match="above its ceiling 0.25"):
+        utils.assert_bound("abs_rel", 0.3, upper=0.25)
+    assert [c["value"] for c in utils.BOUND_CHECKS] == [0.52, 0.3]
+    with pytest.raises(ValueError, match="lower, upper"):
+        utils.assert_bound("nothing", 1.0)
