@@ -1,43 +1,10 @@
-"""Test-wide settings: deterministic algorithms and a fixed thread count (DESIGN.md, Tests),
-and, at the end of the run, the time each notebook took beside this machine's speed factor."""
-import subprocess
-import sys
-from collections import defaultdict
-from pathlib import Path
-
+"""Test-wide settings: deterministic algorithms and a fixed thread count (DESIGN.md, Tests)."""
 import pytest
 
 from thesislib.utils import default_threads, set_deterministic
-
-# The speed probe lives beside the project in ../shared (not in a clone of the project alone):
-# a notebook's time only means something next to the factor of the machine that measured it.
-MACHINE_SPEED = Path(__file__).resolve().parents[2] / "shared" / "tools" / "machine_speed.py"
-_notebook_seconds: dict[str, float] = defaultdict(float)
 
 
 @pytest.fixture(autouse=True, scope="session")
 def _deterministic_torch():
     set_deterministic(True, threads=default_threads())
     yield
-
-
-def pytest_runtest_logreport(report):
-    path = report.nodeid.split("::")[0]
-    if path.endswith(".ipynb"):  # nbval: one item per cell; setup, call and teardown all count
-        _notebook_seconds[path] += report.duration
-
-
-def pytest_terminal_summary(terminalreporter):
-    if not _notebook_seconds:
-        return
-    write = terminalreporter.write_line
-    terminalreporter.section("time per notebook")
-    for path, seconds in sorted(_notebook_seconds.items()):
-        write(f"{path:<45} {seconds / 60:5.1f} min")
-    write(f"{'all notebooks':<45} {sum(_notebook_seconds.values()) / 60:5.1f} min")
-    if MACHINE_SPEED.exists():
-        probe = subprocess.run([sys.executable, str(MACHINE_SPEED)], capture_output=True, text=True)
-        for line in (probe.stdout or probe.stderr).splitlines():
-            write(line)
-    else:
-        write(f"(no {MACHINE_SPEED}: run ../shared/tools/machine_speed.py to give these times a speed factor)")

@@ -1,0 +1,36 @@
+"""At the end of ``make test``: the time each notebook took, beside this machine's speed factor.
+
+It sits at the top of the repository because nbval's items live in ``notebooks/``, where a
+``tests/conftest.py`` hook would not see them.
+"""
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+# The speed probe lives beside the project in ../shared (not in a clone of the project alone):
+# a notebook's time only means something next to the factor of the machine that measured it.
+MACHINE_SPEED = Path(__file__).resolve().parent.parent / "shared" / "tools" / "machine_speed.py"
+_notebook_seconds: dict[str, float] = defaultdict(float)
+
+
+def pytest_runtest_logreport(report):
+    path = report.nodeid.split("::")[0]
+    if path.endswith(".ipynb"):  # nbval: one item per cell; setup, call and teardown all count
+        _notebook_seconds[path] += report.duration
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not _notebook_seconds:
+        return
+    write = terminalreporter.write_line
+    terminalreporter.section("time per notebook")
+    for path, seconds in sorted(_notebook_seconds.items()):
+        write(f"{path:<45} {seconds / 60:5.1f} min")
+    write(f"{'all notebooks':<45} {sum(_notebook_seconds.values()) / 60:5.1f} min")
+    if MACHINE_SPEED.exists():
+        probe = subprocess.run([sys.executable, str(MACHINE_SPEED)], capture_output=True, text=True)
+        for line in (probe.stdout or probe.stderr).splitlines():
+            write(line)
+    else:
+        write(f"(no {MACHINE_SPEED}: run ../shared/tools/machine_speed.py to give these times a speed factor)")
