@@ -276,7 +276,7 @@ for name, r in results.items():
 best = max(r["map50"] for r in results.values())
 losses = [r["loss"] for r in runs[MODELS[-1]].history if "loss" in r]
 assert losses[-1] < losses[0], "training must lower the loss"
-# The floor's margin: the spread over seeds and CPU kernels (results/notebook_variants.json).
+# The floor's margin: the spread over CPU kernels and thread counts (results/notebook_variants.json).
 if not FULL:
     utils.assert_bound("best held-out mAP@0.5", best, lower=0.55)
 

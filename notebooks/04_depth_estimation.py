@@ -208,7 +208,7 @@ print(f"{'held-out SynthRoad':<20}" + "".join(f"{k:>9}" for k in DEPTH_METRICS))
 for name, (means, acc) in scores.items():
     print(f"{name:<20}" + "".join(f"{means[k]:9.3f}" for k in DEPTH_METRICS))
 # The chapter's bound on held-out SynthRoad frames (abs_rel: lower is better), its margin from the
-# spread over seeds and CPU kernels (results/notebook_variants.json).
+# spread over CPU kernels and thread counts (results/notebook_variants.json).
 if not FULL:
     utils.assert_bound(f"{MODELS[0]} held-out abs_rel", scores[MODELS[0]][0]["abs_rel"], upper=0.265)
 

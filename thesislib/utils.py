@@ -30,10 +30,10 @@ __all__ = [
     "assert_bound",
     "count_flops",
     "count_parameters",
+    "default_threads",
     "environment_info",
     "git_hash",
     "seed_everything",
-    "default_threads",
     "set_deterministic",
 ]
 
@@ -118,8 +118,11 @@ def assert_bound(label: str, value: float, *, lower: float | None = None, upper:
     limits = " and ".join(f"{word} {bound}" for word, bound in (("floor", lower), ("ceiling", upper))
                           if bound is not None)
     print(f"{label}: {value:.3f} ({limits})")
-    assert lower is None or value >= lower, f"{label} {value:.4f} is below its floor {lower}"
-    assert upper is None or value <= upper, f"{label} {value:.4f} is above its ceiling {upper}"
+    # Raised, not asserted: the check must hold under ``python -O`` too.
+    if lower is not None and not value >= lower:
+        raise AssertionError(f"{label} {value:.4f} is below its floor {lower}")
+    if upper is not None and not value <= upper:
+        raise AssertionError(f"{label} {value:.4f} is above its ceiling {upper}")
 
 
 def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
