@@ -34,8 +34,8 @@ from thesislib import utils
 #: name -> (environment overrides, lines appended to the parameters cell)
 VARIANTS = {
     "default": ({}, ""),
-    # ATen's scalar C++ kernels instead of its AVX2/AVX-512 ones (oneDNN's convolutions stay vectorised:
-    # capping those too makes a page several times slower)
+    # ATen's scalar C++ kernels instead of its AVX2/AVX-512 ones; oneDNN's convolutions stay
+    # vectorised (ONEDNN_MAX_CPU_ISA=SSE41 was left out to keep the runs short; not measured)
     "aten-default": ({"ATEN_CPU_CAPABILITY": "default"}, ""),
     "one-thread": ({"OMP_NUM_THREADS": "1"}, ""),
     "seed-1": ({}, "SEED = 1"),
