@@ -35,12 +35,16 @@ from torch.utils.data import Dataset
 
 from thesislib.data.image_io import read_image
 from thesislib.data.kitti import KittiObjectDataset
+from thesislib.data.synthetic import SynthRoad
 
-__all__ = ["DISTANCE_KINDS", "DetectionDataset", "VEHICLE_CLASS_MAP", "collate_detection", "letterbox",
-           "object_distance", "open_detection_folder"]
+__all__ = ["DISTANCE_KINDS", "HELD_OUT_START", "DetectionDataset", "VEHICLE_CLASS_MAP", "collate_detection",
+           "kitti_moderate", "letterbox", "object_distance", "open_detection_folder", "synthroad_detection"]
 
 #: KITTI types counted as the thesis' single class "vehicle"; other types are not targets.
 VEHICLE_CLASS_MAP = {"Car": 0, "Van": 0, "Truck": 0}
+#: The first SynthRoad frame index of every held-out split: scenes no training split reaches
+#: (training splits start at 0 and hold far fewer frames).
+HELD_OUT_START = 10**6
 #: What ``DetectionDataset(distance=...)`` may read from a KITTI ``location`` (module docstring).
 DISTANCE_KINDS = ("z", "euclidean")
 
@@ -227,3 +231,28 @@ def collate_detection(samples: list[dict]) -> dict:
     if with_distance:
         batch.update(distances=[s["distances"] for s in samples], camera=torch.stack([s["camera"] for s in samples]))
     return batch
+
+
+def kitti_moderate(image_height: int) -> dict:
+    """KITTI's "moderate" difficulty as ``DetectionDataset`` filters: at least 25 px of 375
+    tall (6.7 % of the image height), at most partly occluded (``occluded`` <= 1), at most
+    30 % truncated. The detection and distance chapters train and score on it."""
+    return dict(min_height=0.067 * image_height, max_occlusion=1, max_truncation=0.3)
+
+
+def synthroad_detection(folder: str | os.PathLike, size: tuple[int, int], n_train: int, n_val: int,
+                        seed: int = 0, **dataset_options) -> tuple[DetectionDataset, DetectionDataset]:
+    """The detection chapters' data: SynthRoad frames written as KITTI object folders under
+    ``folder`` (``train/`` frames ``0 .. n_train - 1``, ``val/`` from :data:`HELD_OUT_START`) and
+    read back through the KITTI reader with the :func:`kitti_moderate` filter.
+
+    The training set flips (``flip=True``); ``dataset_options`` go to both sets (e.g.
+    ``distance="z"``, ``max_distance``, ``cache``).
+    """
+    folder, size = Path(folder), tuple(size)
+    synth = SynthRoad(seed=seed, size=size)
+    synth.export_kitti(folder / "train", n_train)
+    synth.export_kitti(folder / "val", n_val, start=HELD_OUT_START)
+    options = {**kitti_moderate(size[0]), **dataset_options}
+    return (DetectionDataset(folder / "train", size, flip=True, **options),
+            DetectionDataset(folder / "val", size, **options))

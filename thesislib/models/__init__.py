@@ -4,7 +4,7 @@ Every model family lives in one file of this package and registers its variants 
 :func:`register`; ``models.available()`` lists the names (lower-case, with dashes).
 Importing a family module registers its names, so each is imported here.
 """
-from thesislib.models.registry import ModelInfo, available, create, info, register
+from thesislib.models.registry import TASKS, ModelInfo, available, config_dict, create, info, load, register
 from thesislib.models import capsules  # noqa: F401
 from thesislib.models import depth  # noqa: F401
 from thesislib.models import segnet  # noqa: F401
@@ -14,4 +14,4 @@ from thesislib.models import unet  # noqa: F401
 from thesislib.models import yolov5  # noqa: F401
 from thesislib.models import yolov7  # noqa: F401
 
-__all__ = ["ModelInfo", "available", "create", "info", "register"]
+__all__ = ["TASKS", "ModelInfo", "available", "config_dict", "create", "info", "load", "register"]
