@@ -29,7 +29,7 @@ def noise_texture(seed: int) -> np.ndarray:
     fine = rng.standard_normal((TEXTURE_SIZE, TEXTURE_SIZE)).astype(np.float32)
     pad = 16  # blur a wrapped copy so the texture tiles without seams
     coarse = cv2.GaussianBlur(np.pad(fine, pad, mode="wrap"), (0, 0), 4)[pad:-pad, pad:-pad]
-    tex = 0.5 * fine / fine.std() + coarse / coarse.std()
+    tex = 0.5 * fine / fine.std(ddof=0) + coarse / coarse.std(ddof=0)  # a pixel scale, not a spread over runs
     return np.clip(tex / 2.0, -1.0, 1.0)
 
 
