@@ -1,4 +1,4 @@
-"""Vehicle distance glue (thesis §3.1.4, §4.1.4, §4.2.4, §5.2): train, predict, evaluate, baselines.
+"""Vehicle distance glue (thesis §3.1.4, §4.1.4, §4.2.4, §5.2): train, predict, evaluate.
 
 The learnt model is a YOLO detector whose prediction vector carries a distance (Fig. 3.10,
 ``models.create(name, distance=True)``), trained with the YOLO loss plus Eq. 3.35 on
@@ -6,22 +6,9 @@ The learnt model is a YOLO detector whose prediction vector carries a distance (
 ``train_detector`` and loss function; what is new here is the prediction with distances,
 the distance evaluation, and the classical reference the learnt model must beat:
 
-**Pinhole baselines** (§2.10: monocular ranging from a known object size or from the
-ground plane). With focal lengths ``f_x, f_y`` and principal point ``c_y`` in pixels of the
-network input,
-
-* *box height*: ``d = f_y * H / h``, ``h`` the box height in pixels, ``H`` a class height
-  prior in metres (:func:`fit_height_prior` fits one on the training frames: the median of
-  ``d h / f_y`` over their boxes, so the baseline is calibrated on the same data as the
-  network);
-* *ground contact*: ``d = f_y * h_cam / (y_2 - c_y)``, the box's bottom edge ``y_2`` taken
-  as the point where the vehicle touches a flat road seen by a camera ``h_cam`` metres above
-  it with its optical axis parallel to the road (SynthRoad's camera exactly, KITTI's
-  approximately: 1.65 m). It gives the range of the nearest bottom corner, not of the
-  bottom-face centre that KITTI's ``location`` labels, so it is biased short by about half a
-  vehicle length; boxes whose bottom is not below the horizon fall back to the box height.
-
-Both are clipped to ``(0, max_distance]``.
+**Pinhole baselines** (§2.10): the box-height and ground-contact estimates of
+``thesislib.geometry`` (``d = f_y H / h`` and ``d = f_y h_cam / (y_2 - c_y)``), from the same
+boxes as the network's, with the height prior fitted on the training frames.
 
 **Two protocols.** The thesis' (Tables 4.9–5.10): detections above a confidence threshold,
 matched to ground truth at IoU >= 0.5, scored on the matched pairs, misses and false alarms
@@ -42,6 +29,7 @@ from torch.utils.data import DataLoader, Dataset
 from thesislib.data.detection import collate_detection
 from thesislib.data.scene import CAMERA_HEIGHT
 from thesislib.engine import TrainConfig
+from thesislib.geometry import BASELINES, pinhole_distance
 from thesislib.losses.yolo import YOLOLossConfig, build_targets
 from thesislib.metrics.detection import mean_average_precision
 from thesislib.metrics.distance import THESIS_BINS, distance_report, distance_rmse, match_detections
@@ -50,23 +38,21 @@ from thesislib.ops.boxes import box_iou_pairwise, cxcywh_to_xyxy
 from thesislib.tasks import detection as detection_task
 from thesislib.tasks.detection import DetectorRun, train_detector
 
-__all__ = ["BASELINES", "THESIS_TRAIN", "V7_LOSS", "V7_TRAIN", "DistanceEvaluation", "distances_at_boxes",
-           "evaluate_distance", "fit_height_prior", "per_object_rows", "pinhole_distance", "predict",
-           "train_distance"]
+__all__ = ["THESIS_TRAIN", "V7_LOSS", "V7_TRAIN", "DistanceEvaluation", "distances_at_boxes", "evaluate_distance",
+           "per_object_rows", "predict", "train_distance"]
 
 #: The thesis' setting (§4.1.4): 5000 iterations of batch 1 at learning rate 0.01. The
 #: optimiser is not named; SGD with YOLOv7's momentum 0.937 and weight decay 5e-4 is what the
 #: YOLOv7 code it trains uses (the Trainer keeps the rate constant: no warm-up, no schedule).
 THESIS_TRAIN = TrainConfig(optimizer="sgd", lr=0.01, momentum=0.937, weight_decay=5e-4, batch_size=1,
                            max_steps=5000)
-#: YOLOv7's own ``hyp.scratch.p5.yaml`` optimiser and batch, the alternative (300 epochs:
-#: ``max_steps`` is set from the dataset size by the caller).
+#: YOLOv7's own ``hyp.scratch.p5.yaml`` optimiser and batch, the alternative. Its 300 epochs
+#: are ``300 * (len(train_set) // 16)`` steps: the caller sets ``max_steps`` (training length is
+#: counted in steps everywhere, ``engine.TrainConfig``).
 V7_TRAIN = TrainConfig(optimizer="sgd", lr=0.01, momentum=0.937, weight_decay=5e-4, batch_size=16)
 #: YOLOv7's loss gains (``hyp.scratch.p5.yaml``: box 0.05, obj 0.7, cls 0.3); its OTA label
 #: assignment is not re-implemented, the shape rule of ``losses.yolo`` assigns the targets.
 V7_LOSS = YOLOLossConfig(box=0.05, obj=0.7, cls=0.3)
-#: The pinhole baselines of the module docstring.
-BASELINES = ("height", "ground")
 
 
 def train_distance(name: str, train_set: Dataset, config: TrainConfig, loss_cfg: YOLOLossConfig = YOLOLossConfig(),
@@ -137,43 +123,6 @@ def distances_at_boxes(model, images: torch.Tensor, boxes: list[torch.Tensor],
             best = int(box_iou_pairwise(targets[m:m + 1, 2:6], cxcywh_to_xyxy(decoded[b, :, :4])).argmax())
             estimate[m] = decoded[b, best, 5 + C + (int(targets[m, 1]) if D > 1 else 0)]
     return list(estimate.split([len(b) for b in boxes]))
-
-
-def fit_height_prior(dataset: Dataset) -> float:
-    """The height prior ``H`` (metres) of the box-height baseline: the median of
-    ``d * h / f_y`` over every box of ``dataset`` with a distance (the module docstring)."""
-    ratios = []
-    for i in range(len(dataset)):
-        item = dataset[i]
-        ok = torch.isfinite(item["distances"])
-        heights = item["boxes"][ok, 3] - item["boxes"][ok, 1]
-        ratios.append((item["distances"][ok] * heights / item["camera"][1]).numpy())
-    ratios = np.concatenate(ratios) if ratios else np.zeros(0)
-    if len(ratios) == 0:
-        raise ValueError("the dataset has no box with a distance to fit a height prior on")
-    return float(np.median(ratios))
-
-
-def pinhole_distance(boxes: torch.Tensor, camera: torch.Tensor, method: str = "height", height_prior: float = 1.53,
-                     camera_height: float = CAMERA_HEIGHT, max_distance: float = 100.0) -> torch.Tensor:
-    """Distances (metres) of ``[N, 4]`` xyxy boxes from pinhole geometry (the module docstring).
-
-    Args:
-        boxes: ``[N, 4]`` pixels of the network input.
-        camera: ``[4]`` ``fx, fy, cx, cy`` in the same pixels (a dataset item's ``camera``).
-        method: ``"height"`` (box height and ``height_prior``) or ``"ground"`` (bottom edge,
-            ``camera_height``; falls back to ``"height"`` at or above the horizon).
-    """
-    if method not in BASELINES:
-        raise ValueError(f"method must be one of {BASELINES}, got {method!r}")
-    fy, cy = float(camera[1]), float(camera[3])
-    by_height = fy * height_prior / (boxes[:, 3] - boxes[:, 1]).clamp(min=1.0)  # [N]
-    if method == "height":
-        distance = by_height
-    else:
-        below = boxes[:, 3] - cy  # [N] pixels below the horizon
-        distance = torch.where(below >= 1.0, fy * camera_height / below.clamp(min=1.0), by_height)
-    return distance.clamp(1e-3, max_distance)
 
 
 @dataclass
