@@ -9,19 +9,19 @@ notebook under one such change (environment variables, or a line appended to its
 ``parameters`` cell, as papermill would inject it) and records every ``utils.assert_bound``
 the notebook makes, with the value it measured, even where the bound then fails. The
 ``half-steps`` variant is the regression the bounds must catch: it should fail them.
-Results go to one JSON file, rewritten after every run (a rerun skips what is there), with
-the command, machine, versions and code state.
+Results go to one JSON file through the study pipeline (``thesislib.study.Report``, study
+``"notebook-variants"``): rewritten after every run, a rerun skips what is there, and the file
+records the command, machine, versions and code state (notebooks included) of every run.
 """
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import re
-import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import nbformat
@@ -29,7 +29,7 @@ import torch
 from nbclient import NotebookClient
 from nbval.plugin import coalesce_streams, get_sanitize_patterns
 
-from thesislib import utils
+from thesislib import study
 
 #: name -> (environment overrides, lines appended to the parameters cell)
 VARIANTS = {
@@ -70,18 +70,6 @@ def compared_cells_that_differ(stored, executed) -> list[int]:
             and _comparable(a.outputs, patterns) != _comparable(b.outputs, patterns)]
 
 
-def code_state() -> str:
-    """``git describe --always --dirty`` of the checkout, with a hash of the diff when dirty, so a
-    run never claims a commit older than the code (notebooks included) that it executed."""
-    root = Path(__file__).resolve().parent.parent
-    describe = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=root, capture_output=True, text=True)
-    state = describe.stdout.strip() or "unknown"
-    if state.endswith("-dirty"):
-        diff = subprocess.run(["git", "diff", "HEAD"], cwd=root, capture_output=True).stdout
-        state += f" (diff sha256 {hashlib.sha256(diff).hexdigest()[:16]})"
-    return state
-
-
 def run_variant(path: Path, variant: str, timeout: int, store: bool = False) -> dict:
     env_overrides, injected = VARIANTS[variant]
     notebook = nbformat.read(path, as_version=4)
@@ -94,7 +82,6 @@ def run_variant(path: Path, variant: str, timeout: int, store: bool = False) -> 
     else:
         raise ValueError(f"{path}: no cell tagged 'parameters' to inject {injected!r} after")
     notebook.cells.append(nbformat.v4.new_code_cell(REPORT))
-    code = code_state()  # before the run: a stored run rewrites the notebook
     saved = {k: os.environ.get(k) for k in env_overrides}
     os.environ.update(env_overrides)  # the kernel inherits this process' environment
     start = time.perf_counter()
@@ -117,9 +104,17 @@ def run_variant(path: Path, variant: str, timeout: int, store: bool = False) -> 
     checks = json.loads(printed.split("BOUND_CHECKS=", 1)[1]) if "BOUND_CHECKS=" in printed else []
     differ = [] if variant == "default" else compared_cells_that_differ(stored, notebook)
     threads = env_overrides.get("OMP_NUM_THREADS", os.environ.get("OMP_NUM_THREADS", "2"))  # utils.default_threads
-    return {"notebook": path.name, "variant": variant, "code": code, "env": env_overrides, "threads": int(threads),
-            "injected": injected,
+    return {"notebook": path.name, "variant": variant, "env": env_overrides, "threads": int(threads),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(), "injected": injected,
             "seconds": round(seconds, 1), "checks": checks, "errors": errors, "compared_cells_that_differ": differ}
+
+
+@dataclass(frozen=True)
+class VariantsStudy:
+    """What every run of the file shares: the variants' definitions and the cell timeout."""
+
+    variants: dict = field(default_factory=lambda: {k: {"env": e, "injected": i} for k, (e, i) in VARIANTS.items()})
+    timeout: int = 1800
 
 
 def main(argv=None) -> int:
@@ -131,20 +126,16 @@ def main(argv=None) -> int:
     parser.add_argument("--store", action="store_true",
                         help="write the 'default' run's outputs into the notebook (what `make notebooks` does)")
     args = parser.parse_args(argv)
-    report = json.loads(args.out.read_text()) if args.out.exists() else {
-        "command": "python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
-        "environment": {**utils.environment_info(), "cpu_capability": torch.backends.cpu.get_cpu_capability()},
-        "git_hash": utils.git_hash(), "runs": []}
-    done = {(r["notebook"], r["variant"]) for r in report["runs"]}
+    # the stamp is taken before any run: a stored run rewrites its notebook
+    command = "python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
+    report = study.Report("notebook-variants", VariantsStudy(timeout=args.timeout), args.out,
+                          key=("notebook", "variant"), command=command)
     for variant in args.variants:
         for path in args.notebooks:
-            if (path.name, variant) in done:
+            if report.done(notebook=path.name, variant=variant):
                 continue
             run = run_variant(path, variant, args.timeout, args.store)
-            report["runs"].append(run)
-            tmp = args.out.with_suffix(".tmp")
-            tmp.write_text(json.dumps(report, indent=1))
-            tmp.replace(args.out)  # atomic: an interrupted run keeps the file whole
+            report.add({**run, "command": command})  # a file may gather several invocations
             values = ", ".join(f"{c['label']} {c['value']:.3f}" for c in run["checks"])
             print(f"{path.name} [{variant}] {run['seconds']:.0f} s: {values}; {len(run['errors'])} errors; "
                   f"compared cells that differ: {run['compared_cells_that_differ']}", flush=True)
