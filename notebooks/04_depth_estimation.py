@@ -40,20 +40,20 @@ FULL = False
 SEED = 0
 KITTI_ROOT = None  # e.g. "/data/kitti_depth"; None: SynthRoad for training, the bundled samples for evaluation
 SIZE = (320, 1024) if FULL else (64, 224)  # (H, W), multiples of 32, KITTI's aspect ratio
-# "+skips": the Swin decoder also takes the encoder's stride-16/8/4 features (see below);
-# "+no-deconv-relu" would drop the ReLU after each deconvolution (§3.1.2 as written)
-MODELS = ("swin-depth-t+skips", "densedepth-169") if FULL else ("swin-depth-n+skips", "densedepth-n")
+# "-skips": the Swin decoder also takes the encoder's stride-16/8/4 features (see below);
+# "swin-depth-n-skips-no-deconv-relu" also drops the ReLU after each deconvolution (§3.1.2 as written)
+MODELS = ("swin-depth-t-skips", "densedepth-169") if FULL else ("swin-depth-n-skips", "densedepth-n")
 N_TRAIN, N_TEST = (3500, 1500) if FULL else (800, 30)
 STEPS = 30 * 3500 if FULL else 1000
 BATCH, LR = (1, 1e-4) if FULL else (4, 2e-3)
-# The thesis names no schedule; the CPU run warms up over 5 % of the steps, then decays along a cosine.
-SCHEDULE = dict() if FULL else dict(lr_schedule="cosine", warmup_steps=STEPS // 20, final_lr_ratio=0.05)
+# The thesis names no schedule; the CPU run warms up over 5 % of the steps, then decays along a cosine
+# to 5 % of the rate (task.DepthStudy's defaults); the full setting keeps the thesis' constant rate.
+SCHEDULE = dict(lr_schedule="constant", warmup_fraction=0.0) if FULL else dict()
 EVAL_EVERY = 3500 * 5 if FULL else 250  # the Table 4.5 sweep: scores at several budgets
 LOSS = "log_l1"
 
 # %%
 import inspect
-import json
 from pathlib import Path
 
 import numpy as np
@@ -61,7 +61,7 @@ import timm
 import torch
 from myst_nb import glue
 
-from thesislib import models, utils, viz_depth
+from thesislib import models, utils, viz
 from thesislib.data import sample_path
 from thesislib.data import depth as depth_data
 from thesislib.metrics.depth import DEPTH_METRICS
@@ -69,7 +69,7 @@ from thesislib.models import swin
 from thesislib.models.swin_convert import convert_timm_swin
 from torchvision.models import densenet169
 from thesislib.tasks import depth as task
-from thesislib.tasks.detection_ablation import paired_verdict  # the book's one rule for a gap over seeds
+from thesislib import study  # the results file's loader and the book's one rule for a gap over seeds
 
 utils.seed_everything(SEED)
 utils.set_deterministic(True, threads=utils.default_threads())
@@ -90,7 +90,7 @@ utils.set_deterministic(True, threads=utils.default_threads())
 # two tokens: $\text{softmax}(QK^\top/\sqrt{d} + B)\,V$. Below, an 8×8 map with $M = 4$.
 
 # %%
-fig = viz_depth.show_shifted_windows(H=8, W=8, window=4)
+fig = viz.depth.show_shifted_windows(H=8, W=8, window=4)
 
 # %% [markdown]
 # The library's one implementation of this (`thesislib.models.swin`, also used by the YOLO
@@ -126,17 +126,18 @@ del reference, ours
 # **Ours** (§3.1.2): the Swin encoder, then four 2×2 stride-2 deconvolutions, each followed
 # by a 3×3 convolution with ReLU, with 512 → 256 → 128 → 64 features, and a 1×1 convolution
 # to depth. Three things §3.1.2 leaves open or we change, each a named option
-# (`thesislib/models/depth.py`):
+# (`thesislib/models/depth.py`) and each variant a registered name:
 #
 # * **a departure**: our decoder also puts a ReLU after each deconvolution, which §3.1.2 does
 #   not list (without it, a deconvolution and the convolution after it compose into one
 #   linear map); `deconv_relu=False` is the decoder as §3.1.2 writes it, with the same
-#   parameters;
+#   parameters (`swin-depth-n-skips-no-deconv-relu`);
 # * **a choice**: the Swin size. §3.1.2 names none; the full setting uses Swin-T, the smallest
 #   of Liu et al.'s ImageNet sizes, and the page a CPU-sized "nano" Swin;
 # * **a choice**: skip connections. §3.1.2 does not say whether the decoder sees the encoder's
 #   earlier stages; it describes a plain stack, our default (`skips=False`), and
-#   `skips=True` adds the stride-16/8/4 features after each deconvolution.
+#   `skips=True` (the names ending in `-skips`) adds the stride-16/8/4 features after each
+#   deconvolution.
 #
 # **DenseDepth**: DenseNet-169, a 1×1 convolution, four bilinear ×2 blocks with skip
 # connections and two 3×3 convolutions with LeakyReLU(0.2) each. Both predict at half
@@ -151,13 +152,11 @@ del reference, ours
 # %%
 print(f"{'model':<20} {'parameters':>12}  reference")
 for label, ref in [("swin-t", "timm's Swin-T, checked above"), ("swin-depth-t", "Swin-T encoder + thesis decoder"),
-                   ("swin-depth-t+skips", "the same with encoder skips"),
+                   ("swin-depth-t-skips", "the same with encoder skips"),
                    ("densedepth-169", "DenseNet-169 encoder + DenseDepth decoder"),
-                   ("swin-depth-n", "CPU-sized"), ("swin-depth-n+skips", "CPU-sized, trained below"),
+                   ("swin-depth-n", "CPU-sized"), ("swin-depth-n-skips", "CPU-sized, trained below"),
                    ("densedepth-n", "CPU-sized, trained below")]:
-    run = task.labelled_run(label)
-    net = models.create(run.model, **run.model_overrides())
-    print(f"{label:<20} {utils.count_parameters(net):>12,}  {ref}")
+    print(f"{label:<20} {utils.count_parameters(models.create(label)):>12,}  {ref}")
 dense = models.create("densedepth-169")
 reference_encoder = utils.count_parameters(densenet169(weights=None).features)
 print(f"densedepth-169 encoder {utils.count_parameters(dense.encoder):,} = torchvision's DenseNet-169 features "
@@ -184,7 +183,7 @@ example = test_set[0]
 valid = example["mask"].float().mean().item()
 print(f"{len(train_set)} training and {len(test_set)} held-out frames of {SIZE[0]}x{SIZE[1]}; "
       f"{valid:.0%} of the first held-out frame's pixels have depth")
-fig = viz_depth.show_depth_comparison(test_set.rgb(0), example["depth"][0].numpy(), {})
+fig = viz.depth.show_depth_comparison(test_set.rgb(0), example["depth"][0].numpy(), {})
 
 # %% [markdown]
 # ## Training both networks with the same budget and seed
@@ -201,8 +200,10 @@ fig = viz_depth.show_depth_comparison(test_set.rgb(0), example["depth"][0].numpy
 
 # %% tags=["nbval-ignore-output"]
 histories, trained, seconds = {}, {}, {}
-runs = {name: task.labelled_run(name, size=SIZE, max_steps=STEPS, batch_size=BATCH, lr=LR, seed=SEED,
-                                eval_every=EVAL_EVERY, loss=LOSS, **SCHEDULE) for name in MODELS}
+# the page's budget is a one-seed study's: the same translation into the engine's settings
+page = task.DepthStudy(models=MODELS, seeds=(SEED,), steps=STEPS, eval_every=EVAL_EVERY, size=SIZE,
+                       n_train=N_TRAIN, n_test=N_TEST, batch_size=BATCH, lr=LR, loss=LOSS, **SCHEDULE)
+runs = {name: page.run_config(name, SEED, progress=True) for name in MODELS}
 name = MODELS[0]
 trained[name], histories[name], seconds[name] = task.train(runs[name], train_set, test_set)
 print(f"{name}: trained in {seconds[name]:.0f} s wall, final training loss {histories[name][-1]['loss']:.3f}")
@@ -211,7 +212,7 @@ print(f"{name}: trained in {seconds[name]:.0f} s wall, final training loss {hist
 name = MODELS[1]
 trained[name], histories[name], seconds[name] = task.train(runs[name], train_set, test_set)
 print(f"{name}: trained in {seconds[name]:.0f} s wall, final training loss {histories[name][-1]['loss']:.3f}")
-fig = viz_depth.show_training_curves(histories, keys=("loss", "eval_abs_rel"))
+fig = viz.plot_history(histories, ("loss", "eval_abs_rel"), panels=True)
 
 # %% [markdown]
 # ## The KITTI metrics (§3.2.3, Eq. 3.39–3.42)
@@ -291,17 +292,17 @@ for name, history in histories.items():
 # several seeds each, for more steps than this page's (its settings are printed below),
 # records the held-out scores at several steps, and writes them with the command, versions
 # and machine to `results/depth_ablation.json`. Regenerate it with
-# `python -m thesislib depth ablation --out results/depth_ablation.json` (tens of minutes on
+# `python -m thesislib depth study --out results/depth_ablation.json` (tens of minutes on
 # two cores). Mean ± standard deviation over the seeds:
 
 # %%
-ablation = json.loads(Path("../results/depth_ablation.json").read_text())
+ablation = study.load("../results/depth_ablation.json", study="depth")
 print("command:", ablation["command"])
-print("settings:", {k: ablation["settings"][k] for k in ("seeds", "max_steps", "size", "n_train", "lr")})
-summary = task.summarize(ablation["rows"])
+print("settings:", {k: ablation["config"][k] for k in ("seeds", "steps", "size", "n_train", "lr")})
+summary = task.summarize(ablation["runs"])
 print(f"{'model':<20}{'step':>6}" + "".join(f"{k:>16}" for k in ("train_loss",) + DEPTH_METRICS))
 for (name, step), stats in sorted(summary.items()):
-    print(f"{name:<20}{step:>6}" + "".join(f"{m:9.3f} ± {s:.3f}" for m, s in stats.values()))
+    print(f"{name:<20}{step:>6}" + "".join(f"{s.mean:9.3f} ± {s.std:.3f}" for s in stats.values()))
 
 # %% [markdown]
 # Paired by seed (the same seed gives both models the same frames in the same order), the
@@ -312,9 +313,9 @@ for (name, step), stats in sorted(summary.items()):
 def gap_lines(model, reference):
     """Print the seed-paired abs_rel gaps per step; return their verdicts."""
     verdicts = {}
-    for step, (mean, std, n) in task.paired_gaps(ablation["rows"], model, reference).items():
-        verdicts[step] = paired_verdict(mean, std)
-        print(f"  step {step:>5}: {mean:+.3f} ± {std:.3f} over {n} seeds, {verdicts[step]}")
+    for step, gap in task.paired_gaps(ablation["runs"], model, reference).items():
+        verdicts[step] = study.verdict(gap.delta, gap.std)
+        print(f"  step {step:>5}: {gap.delta:+.3f} ± {gap.std:.3f} over {gap.seeds} seeds, {verdicts[step]}")
     return verdicts
 
 
@@ -322,22 +323,22 @@ def standing_out(verdicts):
     return sum(v.startswith("larger") for v in verdicts.values())
 
 
-print("abs_rel, swin-depth-n+skips minus densedepth-n (positive: DenseDepth errs less)")
-rank = gap_lines("swin-depth-n+skips", "densedepth-n")
-print("abs_rel, swin-depth-n+skips minus swin-depth-n (negative: the skips help)")
-skips = gap_lines("swin-depth-n+skips", "swin-depth-n")
+print("abs_rel, swin-depth-n-skips minus densedepth-n (positive: DenseDepth errs less)")
+rank = gap_lines("swin-depth-n-skips", "densedepth-n")
+print("abs_rel, swin-depth-n-skips minus swin-depth-n (negative: the skips help)")
+skips = gap_lines("swin-depth-n-skips", "swin-depth-n")
 
 # %%
 last = max(rank)
-rank_mean = task.paired_gaps(ablation["rows"], "swin-depth-n+skips", "densedepth-n")[last][0]
-skips_mean = task.paired_gaps(ablation["rows"], "swin-depth-n+skips", "swin-depth-n")[last][0]
+rank_mean = task.paired_gaps(ablation["runs"], "swin-depth-n-skips", "densedepth-n")[last].delta
+skips_mean = task.paired_gaps(ablation["runs"], "swin-depth-n-skips", "swin-depth-n")[last].delta
 glue("dep_rank_verdict", f"{'behind' if rank_mean > 0 else 'ahead of'} the small DenseDepth at step {last}, "
      f"and the gap is larger than twice its spread at {standing_out(rank)} of the {len(rank)} evaluated steps",
      display=False)
 glue("dep_skips_verdict", f"{'errs more' if skips_mean < 0 else 'errs less'} than the model with skips at step "
      f"{last}, by a gap larger than twice its spread at {standing_out(skips)} of the {len(skips)} evaluated steps",
      display=False)
-glue("dep_plain_abs_rel", summary[("swin-depth-n", last)]["abs_rel"][0], display=False)
+glue("dep_plain_abs_rel", summary[("swin-depth-n", last)]["abs_rel"].mean, display=False)
 thesis_swin_ahead = task.THESIS_TABLE_4_6["Ours"]["abs_rel"] < task.THESIS_TABLE_4_6["DensDepth"]["abs_rel"]
 glue("dep_rank_vs_thesis", "the same order as" if thesis_swin_ahead == (rank_mean < 0) else "the opposite order to",
      display=False)
@@ -350,10 +351,11 @@ print(f"at step {last}: Swin + skips vs DenseDepth {rank_mean:+.3f}, Swin + skip
 import tempfile
 
 with tempfile.TemporaryDirectory() as tmp:
-    short = task.run_ablation(Path(tmp) / "short.json", MODELS, seeds=(0,), max_steps=2, eval_every=1,
-                              size=(64, 96), n_train=8, n_test=2, command="notebook: short ablation")
-print(f"{len(short['rows'])} rows: models {sorted({r['model'] for r in short['rows']})}, "
-      f"steps {sorted({r['step'] for r in short['rows']})}")
+    short = task.run_study(task.DepthStudy(models=MODELS, seeds=(0,), steps=2, eval_every=1, size=(64, 96),
+                                           n_train=8, n_test=2), Path(tmp) / "short.json")
+short_rows = task.evaluation_rows(short["runs"])
+print(f"{len(short_rows)} rows: models {sorted({r['model'] for r in short_rows})}, "
+      f"steps {sorted({r['step'] for r in short_rows})}")
 
 # %% [markdown]
 # ## Depth maps and where they fail (Fig. 4.8, Figs. 5.10–5.12)
@@ -365,9 +367,8 @@ print(f"{len(short['rows'])} rows: models {sorted({r['model'] for r in short['ro
 i = 1
 item = test_set[i]
 with torch.no_grad():
-    predictions = {name: viz_depth.to_numpy_depth(task.predict(trained[name].eval(), item["image"][None]))
-                   for name in MODELS}
-fig = viz_depth.show_depth_comparison(test_set.rgb(i), item["depth"][0].numpy(), predictions)
+    predictions = {name: task.predict(trained[name].eval(), item["image"][None]) for name in MODELS}
+fig = viz.depth.show_depth_comparison(test_set.rgb(i), item["depth"][0].numpy(), predictions)
 
 # %% [markdown]
 # The thesis' claim is about thin and small objects: trees, signs, the pedestrian beside a
@@ -382,7 +383,7 @@ print(f"{'abs_rel':<20}" + "".join(f"{c:>14}" for c in classes))
 for name, errors in by_class.items():
     print(f"{name:<20}" + "".join(f"{errors[c]['abs_rel']:14.3f}" for c in classes))
 print(f"{'pixels':<20}" + "".join(f"{by_class[MODELS[0]][c]['pixels']:14.0f}" for c in classes))
-fig = viz_depth.show_errors_by_class({n: {c: e[c]["abs_rel"] for c in classes} for n, e in by_class.items()})
+fig = viz.depth.show_errors_by_class({n: {c: e[c]["abs_rel"] for c in classes} for n, e in by_class.items()})
 thin = [c for c in ("tree", "traffic sign") if c in classes]
 glue("dep_class_verdict", "; ".join(
     f"{min(MODELS, key=lambda n: by_class[n][c]['abs_rel'])} errs less on {c}s" for c in thin), display=False)
@@ -438,10 +439,9 @@ print("worse on every real set than on SynthRoad:", worse, "| median scaling hel
 real = real_sets[first_real]
 item = real[0]
 with torch.no_grad():
-    predictions = {name: viz_depth.to_numpy_depth(task.predict(trained[name].eval(), item["image"][None],
-                                                               tuple(item["depth"].shape[-2:])))
+    predictions = {name: task.predict(trained[name].eval(), item["image"][None], tuple(item["depth"].shape[-2:]))
                    for name in MODELS}
-fig = viz_depth.show_depth_comparison(real.rgb(0), item["depth"][0].numpy(), predictions)
+fig = viz.depth.show_depth_comparison(real.rgb(0), item["depth"][0].numpy(), predictions)
 
 # %% [markdown]
 # ## Results beside the thesis
@@ -494,5 +494,5 @@ print("abs_rel on the annotated KITTI samples / Table 4.6 'Ours' abs_rel:", {n: 
 #   is {glue:text}`dep_thesis_ratio` Table 4.6's "Ours" value. Median scaling
 #   {glue:text}`dep_median_verdict` (the median-scaled rows): where it does not, the error
 #   on real frames is one of layout, not of a global scale. Set `FULL = True` and
-#   `KITTI_ROOT` (or run `python -m thesislib depth train --data PATH size=[320,1024]
-#   batch_size=1 lr=1e-4`) to train on real data at the thesis' settings.
+#   `KITTI_ROOT` (or run `python -m thesislib depth train --data PATH`, whose defaults are
+#   the thesis' settings) to train on real data at the thesis' settings.

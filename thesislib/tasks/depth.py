@@ -13,10 +13,9 @@ The thesis' depth tables are typed here once (:data:`THESIS_TABLE_4_5`,
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
-import json
 import math
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,17 +27,17 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset
 
-from thesislib import models, utils
+from thesislib import models, study, utils
+from thesislib.config import ConfigError, check_choice
 from thesislib.data.depth import KittiLidarDepth, synthroad_depth
 from thesislib.data.frame import SEMANTIC_CLASSES
 from thesislib.engine import TrainConfig, Trainer
 from thesislib.losses.depth import densedepth_loss, log_l1_loss
 from thesislib.metrics.depth import DEPTH_METRICS, DepthErrorAccumulator
-from thesislib.tasks.ablation_report import mean_std
 
-__all__ = ["DepthRun", "LABEL_OPTIONS", "PUBLISHED_KITTI", "THESIS_TABLE_4_5", "THESIS_TABLE_4_6", "errors_by_class",
-           "evaluate", "labelled_run", "loss_fn", "paired_gaps", "predict", "run_ablation", "summarize",
-           "synthroad_splits", "train"]
+__all__ = ["LOSSES", "PROTOCOL", "PUBLISHED_KITTI", "THESIS_TABLE_4_5", "THESIS_TABLE_4_6",
+           "DepthData", "DepthStudy", "DepthTrainConfig", "ThesisTrainConfig", "errors_by_class", "evaluate",
+           "evaluation_rows", "loss_fn", "paired_gaps", "predict", "run_study", "summarize", "synthroad_splits", "train"]
 
 #: Table 4.5 ("validation results in different settings of epoch"), the thesis' Swin model:
 #: epochs -> its row (training loss and the KITTI metrics, as the table prints them).
@@ -143,154 +142,201 @@ def synthroad_splits(size: tuple[int, int], n_train: int, n_test: int, seed: int
     return synthroad_depth(size, n_train, seed=seed), synthroad_depth(size, n_test, start=n_train, seed=seed)
 
 
+def _register_variants_until_models_does() -> None:
+    # TRANSITION (issue 14): models/depth.py is to register the Swin decoder variants by name
+    # and tag its networks with tasks=("depth",); until it does, the chapter's names are made
+    # here, the same builders with the same options. Delete this once models/depth.py has them.
+    from dataclasses import replace
+
+    from thesislib.models import registry
+
+    for name in ("swin-depth-t", "swin-depth-n", "densedepth-169", "densedepth-n"):
+        info = registry.info(name)
+        if "depth" not in info.tasks:
+            registry._REGISTRY[name] = replace(info, tasks=("depth",))
+    for name, base, options in (("swin-depth-t-skips", "swin-depth-t", dict(skips=True)),
+                                ("swin-depth-n-skips", "swin-depth-n", dict(skips=True)),
+                                ("swin-depth-n-skips-no-deconv-relu", "swin-depth-n",
+                                 dict(skips=True, deconv_relu=False))):
+        if name not in registry.available():
+            registry.register(name, tasks=("depth",))(
+                functools.partial(lambda base, options, **overrides: models.create(base, **(options | overrides)),
+                                  base, options))
+
+
+_register_variants_until_models_does()
+
+
+#: The losses :func:`loss_fn` offers.
+LOSSES = ("log_l1", "densedepth")
+
+
 @dataclass(frozen=True)
-class DepthRun:
-    """One training run of chapter 3. Defaults are the notebook's CPU run; the thesis' full
-    settings are ``size=(320, 1024)``, ``batch_size=1``, ``lr=1e-4``, 30 epochs (§4.1.2).
+class DepthData:
+    """Where a run's frames come from. Without a KITTI folder: SynthRoad frames ``0 ..
+    n_train - 1`` to train on and the next ``n_test`` held out (:func:`synthroad_splits`);
+    the defaults are the thesis' 3,500 training frames and its 7:3 split (§4.2.2). With a
+    KITTI folder in the Eigen-split layout, ``split_file`` is the BTS-style list and
+    ``depth_root`` the folder its depth paths are relative to."""
+
+    n_train: int = 3500
+    n_test: int = 1500
+    split_file: str | None = None
+    depth_root: str | None = None
+
+
+@dataclass(frozen=True)
+class ThesisTrainConfig(TrainConfig):
+    """The engine's settings with the thesis' as defaults (§4.1.2): Adam, lr 1e-4, batch 1,
+    30 epochs of its 3,500 KITTI frames (§4.2.2); a checkpoint per epoch. A class rather than
+    an instance, so that ``train.lr=...`` keeps the other thesis defaults and ``--help`` lists them."""
+
+    max_steps: int = 30 * 3500
+    batch_size: int = 1
+    lr: float = 1e-4
+    optimizer: str = "adam"
+    checkpoint_every: int = 3500
+    log_every: int = 100
+
+
+@dataclass(frozen=True)
+class DepthTrainConfig:
+    """One training run of chapter 3; the defaults are the thesis' full settings (§4.1.2,
+    §4.2.2; Swin-T is our choice of size, §3.1.2 names none).
 
     Attributes:
-        model: registry name. size: network input (H, W), multiples of 32.
-        max_steps, batch_size, lr: optimisation (Adam).
-        lr_schedule, warmup_steps, final_lr_ratio: the rate's curve (``engine.TrainConfig``).
-        seed: weights and data order. eval_every: steps between held-out evaluations (0: end).
-        checkpoint_dir: where the engine writes checkpoints (None: nowhere); a finished run
-            there is loaded instead of retrained.
+        model: a registry name of a depth network (``models.available(task="depth")``); a
+            Swin decoder variant is its own name (e.g. ``swin-depth-n-skips``).
+        size: network input (H, W), multiples of 32.
+        loss: ``"log_l1"`` (the chapter's) or ``"densedepth"`` (:func:`loss_fn`).
+        data: the frames (:class:`DepthData`).
+        train: the engine's settings; with ``eval_every`` and held-out frames, the history
+            rows carry ``eval_abs_rel`` etc.
     """
 
-    model: str = "swin-depth-n"
+    model: str = "swin-depth-t"
+    size: tuple[int, int] = (320, 1024)
+    loss: str = "log_l1"
+    data: DepthData = DepthData()
+    train: ThesisTrainConfig = ThesisTrainConfig()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "size", tuple(self.size))
+        check_choice("model", self.model, models.available(task="depth"), "a depth model")
+        check_choice("loss", self.loss, LOSSES, "a depth loss")
+        if len(self.size) != 2 or any(s <= 0 or s % 32 for s in self.size):
+            raise ConfigError(f"size={list(self.size)}: expected (H, W), positive multiples of 32")
+
+
+@dataclass(frozen=True)
+class DepthStudy(study.Budget):
+    """The seeds × models × budgets sweep behind the chapter's Table 4.5/4.6 analogues: every
+    model with every seed on the same SynthRoad frames, the held-out frames scored every
+    ``eval_every`` steps (Table 4.5's "epochs" at our scale). Defaults: the results file's
+    CPU run (Adam, lr 2e-3 warmed up over 5 % of the steps, then a cosine to 5 %)."""
+
+    models: tuple[str, ...] = ("swin-depth-n", "swin-depth-n-skips", "densedepth-n")
+    seeds: tuple[int, ...] = (0, 1, 2)
+    steps: int = 2400
+    eval_every: int = 600
     size: tuple[int, int] = (64, 224)
-    max_steps: int = 400
+    n_train: int = 800
+    n_test: int = 30
     batch_size: int = 4
     lr: float = 2e-3
-    lr_schedule: str = "constant"
-    warmup_steps: int = 0
+    loss: str = "log_l1"
+    lr_schedule: str = "cosine"
+    warmup_fraction: float = 0.05
     final_lr_ratio: float = 0.05
-    seed: int = 0
-    eval_every: int = 0
-    checkpoint_dir: str | None = None
-    progress: bool = True
-    skips: bool = False  # encoder skips in the Swin decoder (not a DenseDepth option)
-    deconv_relu: bool = True  # the Swin decoder's ReLU after each deconvolution (models/depth.py)
-    loss: str = "log_l1"  # or "densedepth"
 
-    def model_overrides(self) -> dict[str, bool]:
-        """The keyword arguments of ``models.create`` that the run's decoder options give."""
-        return {**({"skips": True} if self.skips else {}), **({} if self.deconv_relu else {"deconv_relu": False})}
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("models", "seeds", "size"):  # yaml and JSON give lists
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        for name in self.models:
+            check_choice("models", name, models.available(task="depth"), "a depth model")
 
-
-#: Options a table label may add to a Swin registry name, each after a ``+``.
-LABEL_OPTIONS = {"skips": ("skips", True), "no-deconv-relu": ("deconv_relu", False)}
-
-
-def labelled_run(label: str, **settings) -> DepthRun:
-    """The run of a table label: a registry name, with ``+skips`` for the Swin decoder's
-    encoder skips and ``+no-deconv-relu`` for §3.1.2's decoder as written
-    (``"swin-depth-n+skips"``, ``"swin-depth-n+skips+no-deconv-relu"``)."""
-    name, *options = label.split("+")
-    unknown = [o for o in options if o not in LABEL_OPTIONS]
-    if unknown:
-        raise ValueError(f"unknown option {unknown[0]!r} in {label!r}; the options are {sorted(LABEL_OPTIONS)}")
-    return DepthRun(model=name, **dict(LABEL_OPTIONS[o] for o in options), **settings)
+    def run_config(self, model: str, seed: int, checkpoint_dir: str | None = None, progress: bool = False
+                   ) -> DepthTrainConfig:
+        """The run of ``model`` with ``seed`` under this budget (:meth:`Budget.train_config`):
+        a history row at every evaluation (``log_every`` divides ``eval_every``), one
+        checkpoint at the end, resumed from ``checkpoint_dir`` when given."""
+        engine = self.train_config(seed, eval_every=self.eval_every,
+                                   log_every=math.gcd(self.eval_every or self.steps, 10),
+                                   checkpoint_dir=checkpoint_dir, checkpoint_every=max(self.steps, 1),
+                                   resume=checkpoint_dir is not None, progress=progress)
+        return DepthTrainConfig(model=model, size=self.size, loss=self.loss,
+                                data=DepthData(n_train=self.n_train, n_test=self.n_test),
+                                train=ThesisTrainConfig(**dataclasses.asdict(engine)))  # every field set here
 
 
-def train(run: DepthRun, train_set: Dataset, test_set: Dataset | None = None
+def train(config: DepthTrainConfig, train_set: Dataset, test_set: Dataset | None = None
           ) -> tuple[nn.Module, list[dict[str, Any]], float]:
-    """Build ``run.model``, train it with the engine; returns ``(model, history, seconds)``.
+    """Build ``config.model``, train it with the engine; returns ``(model, history, seconds)``.
 
-    With ``test_set`` and ``eval_every``, the history rows carry ``eval_abs_rel`` etc.
+    With ``test_set`` and ``config.train.eval_every``, the history rows carry ``eval_abs_rel`` etc.
     """
-    utils.seed_everything(run.seed)
-    model = models.create(run.model, **run.model_overrides())
+    utils.seed_everything(config.train.seed)
+    model = models.create(config.model)
 
     def eval_fn(m):
         return evaluate(m, test_set)[0]
 
-    config = TrainConfig(max_steps=run.max_steps, batch_size=run.batch_size, lr=run.lr,
-                         lr_schedule=run.lr_schedule, warmup_steps=run.warmup_steps,
-                         final_lr_ratio=run.final_lr_ratio,
-                         optimizer="adam", seed=run.seed, eval_every=run.eval_every,
-                         # a history row at every evaluation carries its training loss
-                         log_every=math.gcd(run.eval_every or run.max_steps, 10), checkpoint_dir=run.checkpoint_dir,
-                         checkpoint_every=max(run.max_steps, 1), progress=run.progress,
-                         resume=run.checkpoint_dir is not None)
-    trainer = Trainer(model, config, train_set, functools.partial(loss_fn, loss=run.loss),
-                      eval_fn=eval_fn if (test_set is not None and run.eval_every) else None,
-                      model_name=run.model, model_config=getattr(model, "cfg", None))
+    trainer = Trainer(model, config.train, train_set, functools.partial(loss_fn, loss=config.loss),
+                      eval_fn=eval_fn if (test_set is not None and config.train.eval_every) else None,
+                      model_name=config.model, model_config=models.config_dict(model))
     start = time.perf_counter()
     history = trainer.fit()
     return model, history, time.perf_counter() - start
 
 
-def run_ablation(out: str | Path, models_: tuple[str, ...] = ("swin-depth-n", "swin-depth-n+skips", "densedepth-n"),
-                 seeds: tuple[int, ...] = (0, 1, 2), max_steps: int = 2400, eval_every: int = 600,
-                 size: tuple[int, int] = (64, 224), n_train: int = 800, n_test: int = 30,
-                 batch_size: int = 4, lr: float = 2e-3, loss: str = "log_l1", lr_schedule: str = "cosine",
-                 warmup_steps: int | None = None, command: str | None = None) -> dict[str, Any]:
-    """Train every model with every seed on the same SynthRoad frames, evaluating the
-    held-out frames every ``eval_every`` steps (the Table 4.5 "epochs" sweep at our scale),
-    and write a JSON results file with the command, seeds, versions and machine.
-    A label's ``+skips`` / ``+no-deconv-relu`` set the Swin decoder's options (:func:`labelled_run`).
-    The defaults are the notebook's CPU run (``warmup_steps=None``: 5 % of ``max_steps``)."""
-    warmup_steps = max_steps // 20 if warmup_steps is None else warmup_steps
-    train_set, test_set = synthroad_splits(size, n_train, n_test)
-    rows = []
-    for label in models_:
-        for seed in seeds:
-            run = labelled_run(label, size=size, max_steps=max_steps, batch_size=batch_size, lr=lr,
-                               seed=seed, eval_every=eval_every, progress=False, loss=loss,
-                               lr_schedule=lr_schedule, warmup_steps=warmup_steps)
-            model, history, seconds = train(run, train_set, test_set)
-            for row in history:
-                if "eval_abs_rel" in row:
-                    rows.append({"model": label, "seed": seed, "step": row["step"],
-                                 "epoch": row["step"] * batch_size / n_train,
-                                 "train_loss": row.get("loss"),
-                                 **{k: row[f"eval_{k}"] for k in DEPTH_METRICS}})
-            print(f"{label} seed {seed}: abs_rel {rows[-1]['abs_rel']:.3f} ({seconds:.0f} s wall)",
-                  flush=True)
-    result = {
-        "command": command or " ".join([Path(sys.executable).name, "-m", "thesislib"] + sys.argv[1:]),
-        "settings": dict(models=list(models_), seeds=list(seeds), max_steps=max_steps,
-                         eval_every=eval_every, size=list(size), n_train=n_train, n_test=n_test,
-                         batch_size=batch_size, lr=lr, lr_schedule=lr_schedule, warmup_steps=warmup_steps,
-                         loss=loss, data="SynthRoad(seed=0)",
-                         protocol=dict(min_depth=1e-3, max_depth=80.0, crop=None)),
-        "parameters": {label: utils.count_parameters(models.create(run.model, **run.model_overrides()))
-                       for label, run in ((label, labelled_run(label)) for label in models_)},
-        "environment": utils.environment_info(),
-        "rows": rows,
-    }
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=1))
-    return result
+#: The evaluation protocol of every score in the results file (:func:`evaluate`'s defaults).
+PROTOCOL = dict(min_depth=1e-3, max_depth=80.0, crop=None)
 
 
-def summarize(rows: list[dict[str, Any]]) -> dict[tuple[str, int], dict[str, tuple[float, float]]]:
-    """Mean and sample standard deviation (ddof=1; NaN for one seed) over seeds of every
-    metric, per (model, step)."""
-    groups: dict[tuple[str, int], list[dict[str, Any]]] = {}
-    for row in rows:
-        groups.setdefault((row["model"], row["step"]), []).append(row)
+def run_study(cfg: DepthStudy = DepthStudy(), out: str | Path | None = None, progress: bool = False) -> dict[str, Any]:
+    """Train every model with every seed (:class:`DepthStudy`) and write the results file
+    (``thesislib.study``): one run per (model, seed) holding its ``evaluations``, one per
+    evaluated step (step, epoch, train_loss and the KITTI metrics); the models' parameter
+    counts, the data and the protocol in ``common``. Started again, it skips finished runs."""
+    report = study.Report("depth", cfg, out, key=("model", "seed"))
+    train_set, test_set = synthroad_splits(cfg.size, cfg.n_train, cfg.n_test)
+    report.set_common(parameters={name: utils.count_parameters(models.create(name)) for name in cfg.models},
+                      data="SynthRoad(seed=0)", protocol=PROTOCOL)
+    for name in cfg.models:
+        for seed in cfg.seeds:
+            if report.done(model=name, seed=seed):
+                continue
+            model, history, seconds = train(cfg.run_config(name, seed, progress=progress), train_set, test_set)
+            evaluations = [{"step": row["step"], "epoch": row["step"] * cfg.batch_size / cfg.n_train,
+                            "train_loss": row.get("loss"), **{k: row[f"eval_{k}"] for k in DEPTH_METRICS}}
+                           for row in history if "eval_abs_rel" in row]
+            report.add({"model": name, "seed": seed, "seconds": seconds, "evaluations": evaluations})
+            print(f"{name} seed {seed}: abs_rel {evaluations[-1]['abs_rel']:.3f} ({seconds:.0f} s wall)", flush=True)
+    return report.as_dict()
 
-    # a row may lack a training loss: mean_std leaves None out
-    return {key: {k: mean_std([r[k] for r in group]) for k in ("train_loss",) + DEPTH_METRICS}
-            for key, group in groups.items()}
+
+def evaluation_rows(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per evaluated step of every run: ``{"model", "seed", "step", "epoch", ...}``."""
+    return [{"model": run["model"], "seed": run["seed"], **row} for run in runs for row in run["evaluations"]]
 
 
-def paired_gaps(rows: list[dict[str, Any]], model: str, reference: str, metric: str = "abs_rel"
-                ) -> dict[int, tuple[float, float, int]]:
-    """Per evaluated step, ``model``'s ``metric`` minus ``reference``'s over the seeds both ran
-    (the same seed gives both the same frames in the same order): ``(mean, sample std, seeds)``.
+def summarize(runs: list[dict[str, Any]]) -> dict[tuple[str, int], dict[str, study.Spread]]:
+    """Per (model, step): every metric's mean and sample standard deviation over seeds
+    (``study.summarize``); a row without a training loss is left out of that column."""
+    return study.summarize(evaluation_rows(runs), by=("model", "step"), metrics=("train_loss",) + DEPTH_METRICS)
 
-    A negative gap in abs_rel means ``model`` errs less. The chapter calls a gap real when it
-    is larger than twice its spread (``ablation_report.beyond_spread``, the book's one rule).
+
+def paired_gaps(runs: list[dict[str, Any]], model: str, reference: str, metric: str = "abs_rel"
+                ) -> dict[int, study.Gap]:
+    """Per step both were evaluated at, ``model``'s ``metric`` minus ``reference``'s over the
+    seeds both ran (the same seed gives both the same frames in the same order; ``study.compare``).
+
+    A negative gap in abs_rel means ``model`` errs less; ``Gap.beyond`` is the book's one rule.
     """
-    by_key = {(r["model"], r["seed"], r["step"]): r[metric] for r in rows}
-    gaps: dict[int, list[float]] = {}
-    for (name, seed, step), value in by_key.items():
-        if name == model and (reference, seed, step) in by_key:
-            gaps.setdefault(step, []).append(value - by_key[(reference, seed, step)])
-    if not gaps:
-        raise ValueError(f"no step where both {model!r} and {reference!r} were evaluated with the same seed")
-    return {step: (*mean_std(g), len(g)) for step, g in sorted(gaps.items())}
+    rows = evaluation_rows(runs)
+    steps = sorted({r["step"] for r in rows if r["model"] == model} & {r["step"] for r in rows if r["model"] == reference})
+    if not steps:
+        raise ValueError(f"no step where both {model!r} and {reference!r} were evaluated")
+    return {step: study.compare(rows, metric, a={"model": model, "step": step}, b={"model": reference, "step": step})
+            for step in steps}

@@ -1,84 +1,145 @@
-"""``python -m thesislib depth train|eval|ablation``: chapter 3 at full scale (thesis §4.1.2, §4.2.2).
+"""``python -m thesislib depth train|eval|study``: chapter 3 at full scale (thesis §4.1.2, §4.2.2).
 
-Give ``key=value`` overrides before the ``--options`` (argparse reads them as one list).
+Each verb is driven by one dataclass (``--config run.yaml key=value ...``; ``--help`` lists
+its fields with their defaults):
 
-* ``depth train [key=value ...] --data PATH`` trains on real KITTI depth (the thesis' settings:
-  ``size=[320,1024] batch_size=1 lr=1e-4 max_steps=<30 epochs>``) or, without ``--data``, on
-  SynthRoad. ``PATH`` is a folder with ``rgb/`` + ``depth/`` 16-bit PNGs, a KITTI object
-  root (``training/velodyne`` projected), or, with ``--split-file``, the root of the raw
-  images for a BTS-style Eigen split list whose depth lives under ``--depth-root``.
-* ``depth eval [key=value ...] --data PATH --checkpoint CKPT`` prints the KITTI metrics (Garg crop by
-  default, 80 m cap) averaged per image.
-* ``depth ablation --out results/depth_ablation.json`` runs the seeds × models × steps sweep
-  on SynthRoad that the chapter's tables show.
+* ``depth train [--data PATH [--format F]] [--out DIR]`` (:class:`~thesislib.tasks.depth.DepthTrainConfig`,
+  the thesis' settings by default) trains on real KITTI depth or, without ``--data``, on
+  SynthRoad, and writes the engine's checkpoints to ``DIR``. The ``--format`` of a KITTI
+  folder: ``folders`` (``rgb/`` + ``depth/`` 16-bit PNGs), ``kitti-object`` (a KITTI object
+  root, ``training/velodyne`` projected) or ``eigen-split`` (the raw images' root for the
+  BTS-style list ``data.split_file`` whose depth lives under ``data.depth_root``); ``auto``
+  picks ``eigen-split`` when a split file is given, ``folders`` when ``rgb/`` exists, else
+  ``kitti-object``.
+* ``depth eval --checkpoint CKPT [--data PATH [--format F]]`` (:class:`DepthEvalConfig`)
+  rebuilds the model from the checkpoint (``models.load``) and prints the KITTI metrics
+  averaged per image (Garg crop by default, 80 m cap); without ``--data``, on SynthRoad's
+  held-out frames.
+* ``depth study --out results/depth_ablation.json`` (:class:`~thesislib.tasks.depth.DepthStudy`)
+  runs the seeds × models × steps sweep on SynthRoad that the chapter's tables show; started
+  again, it skips the runs already in the file.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 from thesislib import models, utils
-from thesislib.checkpoint import load_checkpoint
-from thesislib.cli import add_config_arguments, parse_overrides
+from thesislib.config import ConfigError, Verb, check_choice
 from thesislib.data import depth as depth_data
 from thesislib.tasks import depth as task
 
-__all__ = ["add_arguments", "main"]
+__all__ = ["FORMATS", "VERBS", "DepthEvalConfig"]
+
+#: The layouts ``--format`` picks between (module docstring).
+FORMATS = ("auto", "folders", "kitti-object", "eigen-split")
+#: The crops the KITTI literature scores with (``metrics.depth``), and none.
+CROPS = ("garg", "eigen", None)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=("train", "eval", "ablation"))
-    parser.add_argument("--data", type=Path, default=None, help="dataset root (see the module docstring)")
-    parser.add_argument("--split-file", type=Path, default=None, help="BTS-style Eigen split list")
-    parser.add_argument("--depth-root", type=Path, default=None, help="root of the split's depth PNGs")
-    parser.add_argument("--checkpoint", type=Path, default=None, help="weights for eval")
-    parser.add_argument("--crop", default="garg", choices=("garg", "eigen", "none"))
-    parser.add_argument("--out", type=Path, default=Path("results/depth_ablation.json"))
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--models", nargs="+", default=["swin-depth-n", "swin-depth-n+skips", "densedepth-n"])
-    parser.add_argument("--steps", type=int, default=2400, help="ablation: steps per run")
-    parser.add_argument("--eval-every", type=int, default=600, help="ablation: steps between evaluations")
-    parser.add_argument("--n-train", type=int, default=800)
-    parser.add_argument("--n-test", type=int, default=30)
-    add_config_arguments(parser)
+@dataclass(frozen=True)
+class DepthEvalConfig:
+    """What ``depth eval`` scores with; the model comes from the checkpoint.
+
+    Attributes:
+        size: network input (H, W), multiples of 32: the size the model was trained at.
+        crop: ``"garg"``, ``"eigen"`` or ``None`` (the whole frame).
+        max_depth: the evaluation cap in metres. median_scaling: scale each prediction by
+            the ratio of medians (for scale-ambiguous models).
+        data: the frames (SynthRoad's held-out ones without ``--data``).
+    """
+
+    size: tuple[int, int] = (320, 1024)
+    crop: str | None = "garg"
+    max_depth: float = 80.0
+    median_scaling: bool = False
+    data: task.DepthData = task.DepthData()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "size", tuple(self.size))
+        check_choice("crop", self.crop, CROPS, "a KITTI crop")
 
 
-def _real_dataset(args: argparse.Namespace, size, depth_size=None):
-    if args.split_file is not None:
-        if args.depth_root is None:
-            raise SystemExit("--split-file needs --depth-root (the folder the depth paths are relative to)")
-        pairs = depth_data.pairs_from_split_file(args.split_file, args.data, args.depth_root)
+def _data_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", type=Path, default=None, help="a KITTI depth folder (default: SynthRoad)")
+    parser.add_argument("--format", default="auto", choices=FORMATS, help="the layout of --data")
+
+
+def _kitti(args: argparse.Namespace, data: task.DepthData, size, depth_size=None):
+    """The KITTI frames under ``--data`` in the ``--format`` layout (module docstring)."""
+    if not args.data.is_dir():
+        raise ConfigError(f"--data {args.data}: no such folder")
+    layout = args.format
+    if layout == "auto":
+        layout = ("eigen-split" if data.split_file is not None
+                  else "folders" if (args.data / "rgb").is_dir() else "kitti-object")
+    if layout == "eigen-split":
+        if data.split_file is None or data.depth_root is None:
+            raise ConfigError("--format eigen-split needs data.split_file and data.depth_root "
+                              "(the folder the split's depth paths are relative to)")
+        pairs = depth_data.pairs_from_split_file(Path(data.split_file), args.data, Path(data.depth_root))
         return depth_data.DepthPairs(pairs, size, depth_size)
-    if (args.data / "rgb").is_dir():
+    if layout == "folders":
         return depth_data.DepthPairs(depth_data.pairs_from_folders(args.data), size, depth_size)
     return depth_data.KittiLidarDepth(args.data, size)
 
 
-def main(args: argparse.Namespace) -> int:
-    if args.action == "ablation":
-        utils.set_deterministic(True)
-        task.run_ablation(args.out, tuple(args.models), tuple(args.seeds), args.steps, args.eval_every,
-                          n_train=args.n_train, n_test=args.n_test)
-        print(f"wrote {args.out}")
-        return 0
-    run = parse_overrides(task.DepthRun, args.config, args.overrides)
-    if args.action == "train":
-        if args.data is None:
-            train_set, test_set = task.synthroad_splits(run.size, args.n_train, args.n_test, run.seed)
-        else:  # training compares at the input size: resize the sparse ground truth with it
-            train_set, test_set = _real_dataset(args, run.size, depth_size=run.size), None
-        model, _, seconds = task.train(run, train_set, test_set)
-        print(f"trained {run.model} for {run.max_steps} steps in {seconds:.0f} s wall")
-        if test_set is not None:
-            print(json.dumps({k: round(v, 4) for k, v in task.evaluate(model, test_set)[0].items()}))
-        return 0
-    if args.checkpoint is None or args.data is None:
-        raise SystemExit("depth eval needs --data PATH and --checkpoint CKPT")
-    model = models.create(run.model, **run.model_overrides())
-    load_checkpoint(args.checkpoint, model, run.model)
-    means, acc = task.evaluate(model, _real_dataset(args, run.size),
-                               crop=None if args.crop == "none" else args.crop)
+def _train_arguments(parser: argparse.ArgumentParser) -> None:
+    _data_arguments(parser)
+    parser.add_argument("--out", type=Path, default=Path("runs/depth"), help="checkpoint folder")
+
+
+def _train(config: task.DepthTrainConfig, args: argparse.Namespace) -> int:
+    config = dataclasses.replace(config, train=dataclasses.replace(config.train, checkpoint_dir=str(args.out)))
+    if args.data is None:
+        train_set, test_set = task.synthroad_splits(config.size, config.data.n_train, config.data.n_test,
+                                                    config.train.seed)
+    else:  # training compares at the input size: resize the sparse ground truth with it
+        train_set, test_set = _kitti(args, config.data, config.size, depth_size=config.size), None
+    model, _, seconds = task.train(config, train_set, test_set)
+    print(f"trained {config.model} for {config.train.max_steps} steps in {seconds:.0f} s wall; "
+          f"checkpoints in {args.out}")
+    if test_set is not None:
+        print(json.dumps({k: round(v, 4) for k, v in task.evaluate(model, test_set)[0].items()}))
+    return 0
+
+
+def _eval_arguments(parser: argparse.ArgumentParser) -> None:
+    _data_arguments(parser)
+    parser.add_argument("--checkpoint", type=Path, required=True, help="a checkpoint written by depth train")
+
+
+def _eval(config: DepthEvalConfig, args: argparse.Namespace) -> int:
+    model = models.load(args.checkpoint, task="depth")
+    if args.data is None:  # the frames after the training ones: scenes never trained on
+        dataset = depth_data.synthroad_depth(config.size, config.data.n_test, start=config.data.n_train)
+    else:
+        dataset = _kitti(args, config.data, config.size)
+    means, acc = task.evaluate(model, dataset, crop=config.crop, max_depth=config.max_depth,
+                               median_scaling=config.median_scaling)
     print(json.dumps({"images": len(acc.per_image), "skipped": acc.skipped,
                       **{k: round(v, 4) for k, v in means.items()}}))
     return 0
+
+
+def _study_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("results/depth_ablation.json"), help="results file")
+
+
+def _study(config: task.DepthStudy, args: argparse.Namespace) -> int:
+    utils.set_deterministic(True, threads=utils.default_threads())  # the same bits on a rerun
+    task.run_study(config, args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+VERBS = [
+    Verb("train", "train a depth network (the thesis' settings by default)", _train, task.DepthTrainConfig,
+         _train_arguments),
+    Verb("eval", "KITTI metrics of a checkpoint", _eval, DepthEvalConfig, _eval_arguments),
+    Verb("study", "the seeds x models x steps sweep behind the chapter's tables", _study, task.DepthStudy,
+         _study_arguments),
+]
