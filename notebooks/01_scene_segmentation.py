@@ -66,7 +66,9 @@ import time
 import numpy as np
 import torch
 
-from thesislib import cli, models, utils, viz, viz_segmentation as vs
+from thesislib import cli, models, utils, viz
+from thesislib.data.image_io import tensor_to_image
+from thesislib.study import format_table
 from thesislib.data import SEMANTIC_CLASSES
 from thesislib.data.segmentation import Augment, camvid_segmentation, synthroad_segmentation
 from thesislib.engine import TrainConfig
@@ -103,7 +105,7 @@ print("test pixels per class:", ", ".join(f"{c} {s:.1%}" for c, s in shares.item
 demo = synthroad_segmentation(1, (128, 128), seed=SEED, start=N_TRAIN)
 torch.manual_seed(SEED)
 augmented = [demo.with_augment(None)[0]] + [demo.with_augment(Augment())[0] for _ in range(3)]
-panels = [vs.overlay(vs.image_from_tensor(x), y.numpy()) for x, y in augmented]
+panels = [viz.segmentation.overlay(tensor_to_image(x, value_range=(-1, 1)), y.numpy()) for x, y in augmented]
 fig = viz.show_strip(panels, ["original", "augmented", "augmented", "augmented"], ncols=4)
 
 # %% [markdown]
@@ -204,7 +206,7 @@ agree = torch.randn(1, 1, 1, 8, 1, 1)
 votes = torch.cat([agree, 1.2 * agree + 0.3 * torch.randn_like(agree), -0.8 * agree], 1)  # [1, 3, 1, 8, 1, 1]
 trace = [vs_routing(votes, r, "vector")[1][0, :, 0, 0, 0, 0].double().numpy() for r in range(1, 6)]
 print("vector capsules, weights after 1..5 iterations:", [np.round(w, 3).tolist() for w in trace])
-fig = vs.plot_routing_weights(trace, ["child 0 (agrees)", "child 1 (agrees)", "child 2 (contradicts)"])
+fig = viz.segmentation.plot_routing_weights(trace, ["child 0 (agrees)", "child 1 (agrees)", "child 2 (contradicts)"])
 pa = vs_routing(votes, 5, "pose-appearance")[1][0, :, 0, 0, 0, 0].double().numpy()
 print("the same votes read as [pose | appearance], weights after 5 iterations:", np.round(pa, 3).tolist())
 
@@ -249,11 +251,11 @@ capsule_names = [n for n in names if n not in ("unet", "segnet")]
 params = {name: utils.count_parameters(models.create(name)) for name in names}
 rows = [[name, f"{params[name]:,}", f"{params[name] / params['unet'] - 1:+.1%}",
          f"{params[name] / params['segnet'] - 1:+.1%}"] for name in names]
-print(vs.format_table(rows, ["model", "parameters", "vs unet", "vs segnet"]))
+print(format_table(rows, ["model", "parameters", "vs unet", "vs segnet"]))
 deviation = max(abs(params[c] / params[n] - 1) for c in capsule_names for n in ("unet", "segnet"))
 assert deviation <= 0.05  # §4.2.1's equal-size condition, held within 5 % (tests/test_segmentation.py)
 glue("seg_budget_deviation", f"{deviation:.1%}", display=False)
-classic = {n: utils.count_parameters(models.create(n, classic=True)) for n in ("unet", "segnet")}
+classic = {n: utils.count_parameters(models.create(f"{n}-classic")) for n in ("unet", "segnet")}
 print("classic full-width versions:", ", ".join(f"{n} {c / 1e6:.1f} M" for n, c in classic.items()))
 x = torch.randn(1, 3, 128, 128)
 print("output of segcaps-pa for", list(x.shape), "->", list(models.create("segcaps-pa")(x).shape))
@@ -285,8 +287,8 @@ for name in names:
 print(f"trained {len(names)} models in {time.perf_counter() - start:.0f} s wall")
 
 # %% tags=["nbval-ignore-output"]
-fig = vs.plot_curves({n: histories[n] for n in capsule_names},
-                     "eval_loss", "test margin loss (Eq. 2.10)", "Test loss of the capsule models (cf. Fig. 4.4)")
+fig = viz.plot_history({n: histories[n] for n in capsule_names}, {"eval_loss": "test margin loss (Eq. 2.10)"},
+                       title="Test loss of the capsule models (cf. Fig. 4.4)")
 for name in names:
     curve = [h["eval_loss"] for h in histories[name] if "eval_loss" in h]
     print(f"{name:>11}: test loss {curve[0]:.3f} -> {curve[-1]:.3f}")
@@ -308,7 +310,7 @@ for name in names:
     if name in task.THESIS_TABLE_4_2_4_3:  # the two ablations of our own have no thesis row
         thesis = task.THESIS_TABLE_4_2_4_3[name]
         rows.append(["", "thesis", *[thesis[c] / 100 for c in SEMANTIC_CLASSES], thesis["miou"] / 100])
-print(vs.format_table(rows, ["model", "", *SEMANTIC_CLASSES, "mIoU"]))
+print(format_table(rows, ["model", "", *SEMANTIC_CLASSES, "mIoU"]))
 
 # %% tags=["nbval-ignore-output"]
 print("best of the seven here:", max(names, key=lambda n: scores[n]["miou"]))
@@ -327,7 +329,8 @@ if not FULL:
 with torch.no_grad():
     x = torch.stack([test_set[i][0] for i in range(3)])
     predictions = {name: task.predict(trained[name].eval(), x).numpy() for name in names}
-fig = vs.show_predictions([vs.image_from_tensor(im) for im in x], [test_set[i][1].numpy() for i in range(3)], predictions)
+fig = viz.segmentation.show_predictions([tensor_to_image(im, value_range=(-1, 1)) for im in x],
+                                        [test_set[i][1].numpy() for i in range(3)], predictions)
 
 # %% [markdown]
 # ## Seeds and resolution (Tables 4.3 and 5.11)
@@ -369,7 +372,7 @@ assert not differ, f"the two files differ in more than models and sizes: {differ
 summary = {**task.summarise(report), **task.summarise(resolution)}
 rows = [[name, f"{size} x {size}", s["miou_mean"], s["miou_std"], " ".join(f"{v:.3f}" for v in s["miou"])]
         for (name, size), s in sorted(summary.items(), key=lambda kv: (task.MODELS.index(kv[0][0]), kv[0][1]))]
-print(vs.format_table(rows, ["model", "size", "mIoU mean", "std", "per seed"]))
+print(format_table(rows, ["model", "size", "mIoU mean", "std", "per seed"]))
 
 # %% tags=["nbval-ignore-output"]
 same = [r for r in report["results"] if r["model"] == "segcaps-pa" and r["size"] == SIZE and r["seed"] == SEED]
@@ -422,7 +425,7 @@ pairs = [("segcaps-pa", "unet", "thesis' model vs CNN"), ("segcaps-pa", "segnet"
 comparisons = [compare(a, b, size, cause=cause) for a, b, cause in pairs]
 comparisons += [compare(n, n, sizes[-1], sizes[0], cause="resolution") for n in ("segnet", "unet", "segcaps-pa")]
 columns = ["comparison", "size", "cause", "gap", "paired std", "verdict", "thesis gap"]
-print(vs.format_table([[c[k] for k in columns] for c in comparisons], columns))
+print(format_table([[c[k] for k in columns] for c in comparisons], columns))
 verdicts = {(c["comparison"], c["size"]): c["verdict"] for c in comparisons}
 for a, b, cause in pairs:
     glue(f"seg_verdict_{a}_{b}".replace("-", "_"), verdicts[(f"{a} - {b}", f"{size} x {size}")], display=False)
@@ -474,7 +477,7 @@ print("note:", long_run["provenance_note"])
 rows = [[r["model"], long_run["settings"]["steps"], *r["iou"], r["miou"],
          r["miou"] - summary[(r["model"], r["size"])]["miou_mean"] if (r["model"], r["size"]) in summary else float("nan")]
         for r in long_run["results"]]
-print(vs.format_table(rows, ["model", "steps", *SEMANTIC_CLASSES, "mIoU", "gain"]))
+print(format_table(rows, ["model", "steps", *SEMANTIC_CLASSES, "mIoU", "gain"]))
 print(f"gain: over the same model's seed mean in the seed tables at the same size ({steps_ratio:.1f} times fewer "
       "steps; nan: no seed runs of that model at that size)")
 LONG_FLOOR = 0.60  # the capsule model at 3,000 steps on held-out frames (a results file: fixed digits)
@@ -510,13 +513,14 @@ print(f"fine-tuned in {time.perf_counter() - start:.0f} s wall")
 # %% tags=["nbval-ignore-output"]
 rows = [[name, zero_shot[name], task.evaluate(tuned[name], camvid_test)["miou"] if name in tuned else float("nan")]
         for name in names]
-print(vs.format_table(rows, ["model", "CamVid test mIoU, SynthRoad weights", "after fine-tuning"]))
+print(format_table(rows, ["model", "CamVid test mIoU, SynthRoad weights", "after fine-tuning"]))
 print("thesis, Table 4.4 (CamVid, full training set, its classes): segcaps-pa",
       f"{task.THESIS_TABLE_4_4['CamVid']['segcaps-pa'] / 100:.4f}")
 with torch.no_grad():
     x = torch.stack([camvid_test[i][0] for i in range(2)])
     preds = {f"{n} (fine-tuned)": task.predict(tuned[n].eval(), x).numpy() for n in tuned}
-fig = vs.show_predictions([vs.image_from_tensor(im) for im in x], [camvid_test[i][1].numpy() for i in range(2)], preds)
+fig = viz.segmentation.show_predictions([tensor_to_image(im, value_range=(-1, 1)) for im in x],
+                                        [camvid_test[i][1].numpy() for i in range(2)], preds)
 
 # %% [markdown]
 # ## Summary

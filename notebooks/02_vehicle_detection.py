@@ -68,9 +68,10 @@ import numpy as np
 import torch
 from myst_nb import glue
 
-from thesislib import models, utils, viz, viz_detection
+from thesislib import models, utils, viz
 from thesislib.data import SynthRoad, kitti, sample_path
 from thesislib.data.detection import DetectionDataset, collate_detection
+from thesislib.data.image_io import tensor_to_image
 from thesislib.losses.yolo import build_targets
 from thesislib.metrics import images_per_second, mean_average_precision
 from thesislib.tasks import detection as task
@@ -188,8 +189,8 @@ glue("det_median_height", round(float(heights.median()), 1), display=False)  # r
 
 # %%
 sample = val_set[0]
-_ = viz.show_strip([viz.draw_boxes((sample["image"].permute(1, 2, 0).numpy() * 255).astype(np.uint8),
-                                   sample["boxes"].numpy())], ["a held-out frame and its vehicles"], ncols=1)
+_ = viz.show_strip([viz.draw_boxes(tensor_to_image(sample["image"]), sample["boxes"].numpy())],
+                   ["a held-out frame and its vehicles"], ncols=1)
 
 # %% [markdown]
 # ## From logits to a box (Eq. 3.8–3.11)
@@ -230,8 +231,8 @@ yolov5s_count = utils.count_parameters(models.create("yolov5s", num_classes=1))
 glue("det_params_fraction", utils.count_parameters(detector) / yolov5s_count, display=False)
 grids = [(SIZE[0] // s, SIZE[1] // s) for s in (8, 16, 32)]
 levels = build_targets(grids, one, detector.detect.anchors, (8, 16, 32))
-image = (frame["image"].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
-_ = viz_detection.show_target_assignment(image, one[0, 2:].tolist(), levels[0], 8,
+image = tensor_to_image(frame["image"])
+_ = viz.detection.show_target_assignment(image, one[0, 2:].tolist(), levels[0], 8,
                                          detector.detect.anchors[0].numpy())
 print("positives per level for this box:", [len(level.image) for level in levels])
 
@@ -283,7 +284,7 @@ for name in MODELS:
     print(f"{name}: trained for {STEPS} steps in {time.perf_counter() - start:.0f} s wall")
 
 # %% tags=["nbval-ignore-output"]
-_ = viz_detection.plot_training_curves({name: run.history for name, run in runs.items()})
+_ = viz.plot_history({name: run.history for name, run in runs.items()}, viz.detection.TRAINING_CURVES, panels=True)
 
 # %% [markdown]
 # As in Fig. 4.10, the three losses fall fastest at first; precision, recall and mAP are
@@ -311,14 +312,14 @@ if not FULL:
     utils.assert_bound("best held-out mAP@0.5", best, lower=0.55)
 
 # %% tags=["nbval-ignore-output"]
-_ = viz_detection.plot_pr_curves({name: r["pr_curves"][0] for name, r in results.items()})
+_ = viz.detection.plot_pr_curves({name: r["pr_curves"][0] for name, r in results.items()})
 
 # %% tags=["nbval-ignore-output"]
 best_name = max(results, key=lambda n: results[n]["map50"])
 picked = [val_set[i] for i in range(3)]
 predictions = task.predict(runs[best_name].model, torch.stack([s["image"] for s in picked]), conf_threshold=0.25)
-images = [(s["image"].permute(1, 2, 0).numpy() * 255).astype(np.uint8) for s in picked]
-_ = viz_detection.show_detections(images, predictions, [dict(boxes=s["boxes"]) for s in picked],
+images = [tensor_to_image(s["image"]) for s in picked]
+_ = viz.detection.show_detections(images, predictions, [dict(boxes=s["boxes"]) for s in picked],
                                   [f"{best_name}: held-out SynthRoad frame {i} (green: ground truth)" for i in range(3)])
 
 # %% [markdown]
@@ -337,8 +338,8 @@ real_pred = task.predict(runs[best_name].model, torch.stack([s["image"] for s in
 real_map = mean_average_precision(real_pred, [dict(boxes=s["boxes"], labels=s["labels"]) for s in real_samples])
 print(f"{best_name} on {len(real)} real KITTI frames: mAP@0.5 {real_map['map50']:.3f}")
 shown = [{k: v[p["scores"] > 0.25] for k, v in p.items()} for p in real_pred[:3]]
-_ = viz_detection.show_detections([(s["image"].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
-                                   for s in real_samples[:3]], shown, [dict(boxes=s["boxes"]) for s in real_samples[:3]])
+_ = viz.detection.show_detections([tensor_to_image(s["image"]) for s in real_samples[:3]], shown,
+                                  [dict(boxes=s["boxes"]) for s in real_samples[:3]])
 
 # %% [markdown]
 # ## Speed
@@ -409,7 +410,7 @@ glue("det_standing_out", ", ".join(n for n, v in verdicts.items() if v.startswit
 glue("det_seeds", len(cfg["seeds"]), display=False)
 
 # %%
-_ = viz_detection.plot_ablation(rows)
+_ = viz.detection.plot_ablation(rows)
 
 # %% [markdown]
 # The FPS columns do not compare: the thesis times Colab's K80, we time one image on a CPU,

@@ -70,7 +70,7 @@ import torch
 from IPython.display import Image
 from myst_nb import glue
 
-from thesislib import models, utils, viz, viz_tracking
+from thesislib import models, utils, viz
 from thesislib.data import SynthRoad, mot, sample_path
 from thesislib.data.detection import DetectionDataset
 from thesislib.data.kitti_labels import read_tracking_labels
@@ -151,7 +151,7 @@ for n in sizes:
         for _ in range(repeats):
             solve(c)
         seconds[name].append((time.perf_counter() - start) / repeats)
-_ = viz_tracking.plot_solver_times(sizes, seconds)
+_ = viz.tracking.plot_solver_times(sizes, seconds)
 print("order 16, per matrix:", ", ".join(f"{name} {1000 * times[sizes.index(16)]:.3f} ms wall"
                                          for name, times in seconds.items()))
 
@@ -276,7 +276,7 @@ print(f"{len(train_drives)} training and {len(test_drives)} held-out drives of {
       f"{sum(len(i) for _, i in truth)} ignored (smaller, hidden or truncated)")
 drive, (gt0, _) = test_drives[0], truth[0]
 shown = [0, DRIVE_FRAMES // 3, 2 * DRIVE_FRAMES // 3]
-_ = viz.show_strip([viz_tracking.draw_tracks(drive[t].image, gt0[gt0[:, 0] == t + 1]) for t in shown],
+_ = viz.show_strip([viz.tracking.draw_tracks(drive[t].image, gt0[gt0[:, 0] == t + 1]) for t in shown],
                             [f"held-out drive, frame {t + 1}: ground-truth ids" for t in shown])
 
 # %% [markdown]
@@ -318,7 +318,7 @@ for name, kwargs in [("siamrpn-alexnet", {}), ("CPU version", SIAM)]:
 siam_config = SiamRPNConfig(**SIAM)
 pairs = task.SiamPairDataset(train_drives, siam_config, num_pairs=SIAM_STEPS * SIAM_BATCH, seed=SEED)
 print(f"{len(pairs.candidates)} (vehicle, frame, later frame) candidates; {len(pairs)} pairs drawn")
-_ = viz_tracking.show_pairs([pairs[i] for i in range(5)])
+_ = viz.tracking.show_pairs([pairs[i] for i in range(5)])
 
 # %% [markdown]
 # The thesis trains with Adam at the rate and batch size that `task.THESIS_TRAIN` holds
@@ -339,7 +339,7 @@ siamrpn = siam_run.model.cpu()
 print(f"SiamRPN trained in {time.perf_counter() - start:.0f} s wall")
 losses = [h["loss"] for h in siam_run.history]
 print(f"training loss, first and last logged: {losses[0]:.2f} -> {losses[-1]:.2f}")
-_ = viz_tracking.plot_loss({"SiamRPN (CPU)": siam_run.history})
+_ = viz.plot_history({"SiamRPN (CPU)": siam_run.history}, ("loss", "cls", "loc"), panels=True, log=True)
 
 # %% [markdown]
 # ### Has it learnt? The loss on held-out pairs
@@ -402,7 +402,7 @@ for t in frames_of[1:3]:
     box, score = single.track(drive[t].image)
 window = single.window.reshape(siam_config.num_anchors, siam_config.score_size, -1)[0]
 chosen = single.last_score_map * (1 - single.window_influence) + window * single.window_influence
-_ = viz_tracking.show_response_map(single.template_crop, single.last_search_crop, single.last_raw_score_map, chosen)
+_ = viz.tracking.show_response_map(single.template_crop, single.last_search_crop, single.last_raw_score_map, chosen)
 print(f"vehicle {track_id}: score {score:.2f} at frame {frames_of[2] + 1}")
 
 # %% [markdown]
@@ -430,7 +430,7 @@ ope_verdict = ("does not beat the first-box baseline on either measure" if not a
                f"beats the first-box baseline on {above[0]} only")
 print("SiamRPN (CPU)", ope_verdict)
 glue("trk_ope_verdict", ope_verdict, display=False)
-_ = viz_tracking.plot_ope_curves(results_ope)
+_ = viz.tracking.plot_ope_curves(results_ope)
 
 # %% [markdown]
 # ## The detector (§3.1.3, Table 4.7)
@@ -745,17 +745,17 @@ strip, titles = [], []
 for name in names:
     table = hyps[name][0]
     for t in shown:
-        strip.append(viz_tracking.draw_tracks(drive[t].image, table[table[:, 0] == t + 1]))
+        strip.append(viz.tracking.draw_tracks(drive[t].image, table[table[:, 0] == t + 1]))
         titles.append(f"{name.split(' + ')[0]}, frame {t + 1}")
 _ = viz.show_strip(strip, titles)
 
 # %% [markdown]
 # The whole drive as a GIF, tracked by the proposed system (written to the notebook's
-# working folder; `viz_tracking.write_gif`):
+# working folder; `viz.tracking.write_gif`):
 
 # %% tags=["nbval-ignore-output"]
 # Every second frame at the frames' own size: the stored page stays small.
-gif = viz_tracking.write_gif(workdir / "tracks.gif", viz_tracking.frames_with_tracks(
+gif = viz.tracking.write_gif(workdir / "tracks.gif", viz.tracking.frames_with_tracks(
     [f.image for f in drive], hyps[names[0]][0])[::2], fps=5, scale=1)
 Image(filename=str(gif))
 

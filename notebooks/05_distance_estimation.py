@@ -76,9 +76,10 @@ import numpy as np
 import torch
 from myst_nb import glue
 
-from thesislib import models, utils, viz, viz_distance
+from thesislib import models, utils, viz
 from thesislib.data import SynthRoad, sample_path
 from thesislib.data.detection import DetectionDataset, collate_detection
+from thesislib.data.image_io import tensor_to_image
 from thesislib.losses.yolo import DISTANCE_TERMS, YOLOLoss, YOLOLossConfig
 from thesislib.tasks import distance as task
 from thesislib.tasks import distance_ablation as ablation
@@ -109,7 +110,7 @@ for key, field in (("lr", "lr"), ("batch", "batch_size"), ("steps", "max_steps")
 #   the same function.
 
 # %%
-_ = viz_distance.draw_yolov7_blocks()
+_ = viz.distance.draw_yolov7_blocks()
 
 # %% [markdown]
 # `fuse()` folds every BatchNorm, every RepConv and YOLOR's implicit layers of the head into
@@ -311,7 +312,8 @@ glue("dist_params_ratio", ablation.THESIS_TABLE_5_4["yolov7"][0] * 1e6 / utils.c
 # literal term's scale is another, so the bound applies only to the setting it was measured in.
 if not FULL and DISTANCE_TERM == "normalised":
     utils.assert_bound("distance loss term, last logged", last["distance"], upper=1.3)
-_ = viz_distance.plot_loss_terms(run.history)
+_ = viz.plot_history(run.history, ("box", "obj", "distance"), log=True, ylabel="loss term (per image)",
+                     title="training loss terms")
 
 # %% [markdown]
 # ## Evaluation: RMSE per distance range (Tables 4.9, 4.10)
@@ -375,7 +377,7 @@ glue("dist_matched_far", result.model["per_bin"][-1]["count"], display=False)
 # the true boxes is the comparison this page asserts.
 
 # %% tags=["nbval-ignore-output"]
-_ = viz_distance.plot_error_vs_distance({"learnt": result.ranging["learnt"]["pairs"],
+_ = viz.distance.plot_error_vs_distance({"learnt": result.ranging["learnt"]["pairs"],
                                          "pinhole, box height": result.ranging["pinhole_height"]["pairs"],
                                          "pinhole, ground contact": result.ranging["pinhole_ground"]["pairs"]})
 
@@ -403,8 +405,8 @@ for i in scenes:
         print(f"  object {k:<3}{cell(r['true']):>8}{cell(r['learnt']):>9}{cell(r['pinhole']):>9}{cell(r['distances']):>10}")
 
 # %% tags=["nbval-ignore-output"]
-images = [(val_set[i]["image"].permute(1, 2, 0).numpy() * 255).astype(np.uint8) for i in scenes]
-_ = viz_distance.show_distance_detections(images, [result.predictions[i] for i in scenes],
+images = [tensor_to_image(val_set[i]["image"]) for i in scenes]
+_ = viz.distance.show_distance_detections(images, [result.predictions[i] for i in scenes],
                                           [result.targets[i] for i in scenes],
                                           [f"held-out frame {result.targets[i]['name']}: true (green), detected (orange)"
                                            for i in scenes])

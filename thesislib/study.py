@@ -32,7 +32,7 @@ from thesislib.checkpoint import atomic_write
 from thesislib.engine import TrainConfig
 
 __all__ = ["FORMAT", "SPREAD_FACTOR", "TOP_LEVEL_KEYS", "Budget", "Gap", "Report", "Spread", "StudyError",
-           "beyond_spread", "command_line", "compare", "json_safe", "load", "mean_std", "paired_gap",
+           "beyond_spread", "command_line", "compare", "format_table", "json_safe", "load", "mean_std", "paired_gap",
            "summarize", "verdict"]
 
 #: The results-file format this module writes and reads.
@@ -297,3 +297,22 @@ def verdict(delta: float, spread: float) -> str:
     if beyond is None:
         return "one seed: no spread to compare with"
     return "larger than twice its spread over seeds" if beyond else "within twice its spread over seeds"
+
+
+# --- tables
+
+def format_table(rows: Iterable[Iterable[Any]], headers: Iterable[str], digits: int = 3) -> str:
+    """A plain-text table of results for a page to print, right-aligned columns; floats
+    with ``digits`` decimals, NaN (a missing value) as ``-``, anything else with ``str``."""
+    def cell(value) -> str:
+        if isinstance(value, float):
+            return "-" if math.isnan(value) else f"{value:.{digits}f}"
+        return str(value)
+
+    headers = list(headers)
+    text = [[cell(v) for v in row] for row in rows]
+    widths = [max([len(h), *(len(r[i]) for r in text)]) for i, h in enumerate(headers)]
+    lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths)),
+             "  ".join("-" * w for w in widths)]
+    lines += ["  ".join(v.rjust(w) for v, w in zip(r, widths)) for r in text]
+    return "\n".join(lines)

@@ -31,28 +31,24 @@ from thesislib.data import kitti
 from thesislib.data.image_io import read_depth_png, read_image
 from thesislib.data.synthetic import SynthRoad
 
-__all__ = ["IMAGENET_MEAN", "IMAGENET_STD", "DepthPairs", "KittiLidarDepth", "denormalize",
-           "normalize_image", "pairs_from_folders", "pairs_from_split_file", "resize_depth",
-           "synthroad_depth"]
+__all__ = ["IMAGENET_MEAN", "IMAGENET_STD", "DepthPairs", "KittiLidarDepth", "normalize_image",
+           "pairs_from_folders", "pairs_from_split_file", "resize_depth", "synthroad_depth"]
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 
 
 def normalize_image(image: np.ndarray, size: tuple[int, int] | None = None) -> torch.Tensor:
-    """``[H, W, 3]`` uint8 RGB → ``[3, h, w]`` float32 ImageNet-normalised, resized to ``size``."""
+    """``[H, W, 3]`` uint8 RGB → ``[3, h, w]`` float32 ImageNet-normalised, resized to ``size``.
+
+    Its inverse, for pictures: ``image_io.tensor_to_image(x, mean=IMAGENET_MEAN, std=IMAGENET_STD)``.
+    """
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise ValueError(f"expected an [H, W, 3] uint8 RGB image, got {image.shape} {image.dtype}")
     if size is not None and tuple(image.shape[:2]) != tuple(size):
         image = cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_AREA)
     x = (image.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
     return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))  # 3, h, w
-
-
-def denormalize(x: torch.Tensor) -> np.ndarray:
-    """Inverse of :func:`normalize_image` for pictures: ``[3, H, W]`` → ``[H, W, 3]`` uint8."""
-    image = x.detach().cpu().numpy().transpose(1, 2, 0) * IMAGENET_STD + IMAGENET_MEAN
-    return (np.clip(image, 0, 1) * 255).round().astype(np.uint8)
 
 
 def resize_depth(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:

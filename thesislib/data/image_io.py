@@ -1,4 +1,5 @@
-"""Image files of the real datasets: 8-bit RGB, 16-bit KITTI depth PNGs, 8-bit label PNGs.
+"""Image files of the real datasets: 8-bit RGB, 16-bit KITTI depth PNGs, 8-bit label PNGs;
+and :func:`tensor_to_image`, the one way a network input becomes a picture again.
 
 Files are read as bytes and decoded with ``cv2.imdecode`` (the same decoder as
 ``cv2.imread``), so a missing file and an undecodable one give different, clear errors
@@ -62,6 +63,35 @@ def write_image(path: str | os.PathLike, image: np.ndarray, jpeg_quality: int = 
     params = (cv2.IMWRITE_JPEG_QUALITY, jpeg_quality) if Path(path).suffix.lower() in (
         ".jpg", ".jpeg") else ()
     return _encode(path, cv2.cvtColor(image, cv2.COLOR_RGB2BGR), params)
+
+
+def tensor_to_image(tensor, value_range: tuple[float, float] = (0.0, 1.0), mean=None, std=None) -> np.ndarray:
+    """A ``[3, H, W]`` RGB image (tensor or array) → ``[H, W, 3]`` uint8, for pictures.
+
+    The inverse of each chapter's input scaling: ``value_range`` is what black and white are
+    in ``tensor``, (0, 1) for detection, tracking and distance (``uint8 / 255``), (-1, 1) for
+    segmentation (``data.segmentation.scale_image``, §3.1.1), (0, 255) for SiamRPN's crops.
+    ``mean`` and ``std`` (per channel, in the units of ``value_range``) first undo a
+    normalisation ``(x - mean) / std``, such as ImageNet's in ``data.depth.normalize_image``.
+    Values outside the range are clamped and levels rounded to the nearest integer, so
+    ``uint8 → float → uint8`` gives back the same pixels.
+
+    Raises:
+        ValueError: not a ``[3, H, W]`` image, or an empty ``value_range``.
+    """
+    x = np.asarray(tensor.detach().cpu() if hasattr(tensor, "detach") else tensor)
+    if x.ndim != 3 or x.shape[0] != 3:
+        raise ValueError(f"tensor_to_image: expected a [3, H, W] image, got shape {tuple(x.shape)}")
+    lo, hi = value_range
+    if not hi > lo:
+        raise ValueError(f"tensor_to_image: value_range {value_range} must go from black up to white")
+    x = x if np.issubdtype(x.dtype, np.floating) else x.astype(np.float32)
+    if std is not None:
+        x = x * np.asarray(std, x.dtype).reshape(3, 1, 1)
+    if mean is not None:
+        x = x + np.asarray(mean, x.dtype).reshape(3, 1, 1)
+    levels = (x - lo) * (255 / (hi - lo))  # exactly x * 255 for (0, 1) and (x + 1) * 127.5 for (-1, 1)
+    return np.ascontiguousarray(np.clip(levels, 0, 255).round().astype(np.uint8).transpose(1, 2, 0))  # H, W, 3
 
 
 def read_depth_png(path: str | os.PathLike) -> np.ndarray:

@@ -1,5 +1,6 @@
 """Pictures of the distance chapter (§3.1.4, §5.2): YOLOv7's blocks, detections with their
-distances, and the distance error against the true distance. No model or metric code here."""
+distances, and the distance error against the true distance. The loss terms (Fig. 4.15's
+curve) are ``common.plot_history``. No model or metric code here."""
 from __future__ import annotations
 
 from typing import Sequence
@@ -8,9 +9,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import FancyArrowPatch, FancyBboxPatch
 
-from thesislib.viz import draw_boxes
+from thesislib.viz.common import draw_boxes
 
-__all__ = ["draw_yolov7_blocks", "plot_error_vs_distance", "plot_loss_terms", "show_distance_detections"]
+__all__ = ["draw_yolov7_blocks", "plot_error_vs_distance", "show_distance_detections"]
 
 # Each block as (boxes: name -> (x, y, label), arrows: (from, to)) on a 0..1 x 0..1 canvas.
 _BLOCKS = {
@@ -100,19 +101,5 @@ def plot_error_vs_distance(pairs: dict[str, np.ndarray], bins: Sequence[float] =
     for ax in (left, right):
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return fig
-
-
-def plot_loss_terms(history: Sequence[dict], keys: Sequence[str] = ("box", "obj", "distance")) -> plt.Figure:
-    """The loss terms logged by the Trainer against steps, on a log scale (Fig. 4.15's curve,
-    split into the YOLO terms and Eq. 3.35's distance term)."""
-    fig, ax = plt.subplots(figsize=(6, 3.4))
-    for key in keys:
-        rows = [r for r in history if key in r]
-        ax.plot([r["step"] for r in rows], [r[key] for r in rows], label=key)
-    ax.set(xlabel="step", ylabel="loss term (per image)", yscale="log", title="training loss terms")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
     fig.tight_layout()
     return fig

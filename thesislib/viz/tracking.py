@@ -1,6 +1,7 @@
 """Pictures of the tracking chapter (thesis §3.1.3, §4.2.3, §5.1): the SiamRPN response map,
 precision and success curves (Figs. 4.12–4.13), tracks drawn on frames (Figs. 5.2–5.4), a
-GIF of a tracked sequence, and the assignment solvers' running time."""
+GIF of a tracked sequence, and the assignment solvers' running time. The training losses
+are ``common.plot_history``."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,7 +11,9 @@ import cv2
 import matplotlib.pyplot as plt
 import numpy as np
 
-__all__ = ["draw_tracks", "frames_with_tracks", "plot_loss", "plot_ope_curves", "plot_solver_times", "show_pairs",
+from thesislib.data.image_io import tensor_to_image
+
+__all__ = ["draw_tracks", "frames_with_tracks", "plot_ope_curves", "plot_solver_times", "show_pairs",
            "show_response_map", "write_gif"]
 
 
@@ -111,11 +114,11 @@ def plot_solver_times(sizes: Sequence[int], seconds: dict[str, Sequence[float]])
 
 
 def show_pairs(items: Sequence[dict]) -> plt.Figure:
-    """Training pairs of ``tasks.tracking.SiamPairDataset``: each template above its search
+    """Training pairs of ``data.tracking.SiamPairDataset``: each template above its search
     region, with the target box and the positive anchors' centres."""
     fig, axes = plt.subplots(2, len(items), figsize=(2.2 * len(items), 4.6), squeeze=False)
     for k, item in enumerate(items):
-        z, x = (item[key].permute(1, 2, 0).numpy().astype(np.uint8) for key in ("z", "x"))
+        z, x = (tensor_to_image(item[key], value_range=(0, 255)) for key in ("z", "x"))  # crops are 0-255
         axes[0, k].imshow(z)
         axes[1, k].imshow(x)
         x1, y1, x2, y2 = item["box"].tolist()
@@ -129,19 +132,5 @@ def show_pairs(items: Sequence[dict]) -> plt.Figure:
             ax.axis("off")
     axes[0, 0].set_title("templates z", fontsize=9, loc="left")
     axes[1, 0].set_title("search x, target, positive anchors", fontsize=9, loc="left")
-    fig.tight_layout()
-    return fig
-
-
-def plot_loss(histories: dict[str, list[dict]], keys: Sequence[str] = ("loss", "cls", "loc")) -> plt.Figure:
-    """Training losses against steps, one panel per key of the Trainer's history."""
-    fig, axes = plt.subplots(1, len(keys), figsize=(3.6 * len(keys), 3))
-    for ax, key in zip(np.atleast_1d(axes), keys):
-        for name, history in histories.items():
-            rows = [r for r in history if key in r]
-            ax.plot([r["step"] for r in rows], [r[key] for r in rows], label=name)
-        ax.set(title=key, xlabel="step", yscale="log")
-        ax.grid(alpha=0.3)
-    np.atleast_1d(axes)[0].legend(fontsize=8)
     fig.tight_layout()
     return fig

@@ -1,16 +1,22 @@
-"""Every picture the book shows. Notebooks call these; no model, loss or metric lives here.
+"""Pictures every chapter shares: colour maps for labels and depth, boxes, image grids,
+the data overview of the data page, and :func:`plot_history`, the one training-curve plot.
 
 Images are ``[H, W, 3]`` uint8 RGB numpy arrays; figures are matplotlib ``Figure`` objects.
+No model, loss or metric lives here.
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 import cv2
 import matplotlib.pyplot as plt
 import numpy as np
 
 from thesislib.data.frame import IGNORE_INDEX, SEMANTIC_CLASSES, VEHICLE_TYPES, Frame
+
+__all__ = ["IGNORE_COLOUR", "SEMANTIC_PALETTE", "TYPE_COLOURS", "class_histogram", "class_legend", "colorize_depth",
+           "colorize_semantic", "distance_histogram", "draw_boxes", "frame_captions", "overlay_sparse_depth",
+           "pixel_counts", "plot_history", "show_frame", "show_strip"]
 
 #: One colour per thesis class (vehicle, sky, tree, building, road, traffic sign), close to
 #: the CamVid palette of the same classes so that real and synthetic maps read alike.
@@ -77,7 +83,8 @@ def frame_captions(frame: Frame, show: Sequence[str] = ("id", "distance")) -> li
     return [" ".join(parts[key][i] for key in show) for i in range(len(frame))]
 
 
-def _legend(ax, names, colours):
+def class_legend(ax, names: Sequence[str], colours: Sequence) -> None:
+    """A legend of colour patches (0–255 RGB) under ``ax``, e.g. the semantic classes."""
     handles = [plt.Rectangle((0, 0), 1, 1, color=np.asarray(c) / 255) for c in colours]
     ax.legend(handles, names, loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=len(names),
               fontsize=7, frameon=False)
@@ -97,7 +104,7 @@ def show_frame(frame: Frame, max_depth: float = 80.0, title: str | None = None) 
         ax.imshow(img)
         ax.set_title(name, fontsize=9)
         ax.axis("off")
-    _legend(axes[1, 0], SEMANTIC_CLASSES, SEMANTIC_PALETTE)
+    class_legend(axes[1, 0], SEMANTIC_CLASSES, SEMANTIC_PALETTE)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
@@ -171,3 +178,75 @@ def pixel_counts(semantic_maps: Sequence[np.ndarray], num_classes: int = len(SEM
         valid = semantic[semantic != IGNORE_INDEX]
         total += np.bincount(valid.ravel(), minlength=num_classes)[:num_classes]
     return total
+
+
+def plot_history(history: Sequence[Mapping[str, Any]] | Mapping[str, Sequence[Mapping[str, Any]]],
+                 keys: str | Sequence[str] | Mapping[str, str] = "loss", ax: plt.Axes | None = None, *,
+                 panels: bool = False, ncols: int = 3, log: bool = False, xlabel: str = "step",
+                 ylabel: str | None = None, title: str | None = None) -> plt.Figure:
+    """Logged values against the training step, from ``engine.Trainer``'s history: the
+    training curves of every chapter (Figs. 4.4, 4.6–4.7, 4.10, 4.15).
+
+    Args:
+        history: one run's history (a list of rows, each with ``"step"``), or several runs
+            as ``{name: history}``, one line per run labelled with its name.
+        keys: the logged keys to plot: a key, a sequence of keys, or ``{key: label}`` to name
+            them. Keys starting with ``eval`` (logged every ``eval_every`` steps only) get a
+            marker on each point.
+        ax: the axes to draw on (one panel); a new figure when ``None``.
+        panels: one panel per key, ``ncols`` to a row, titled with the key's label;
+            otherwise every key on one axes, one line per run and key.
+        log: a logarithmic y axis (losses spanning decades).
+        ylabel, title: of the one axes (``ylabel`` defaults to a lone key's label); with
+            ``panels``, ``ylabel`` goes on every panel and ``title`` above them all.
+
+    Raises:
+        ValueError: a key that no row of a run has (a misspelt key would draw nothing), or
+            ``panels`` together with ``ax``.
+    """
+    runs = dict(history) if isinstance(history, Mapping) else {None: history}
+    labels = (dict(keys) if isinstance(keys, Mapping) else
+              {key: key for key in ([keys] if isinstance(keys, str) else keys)})
+    if not labels:
+        raise ValueError("plot_history: keys is empty, name at least one logged key")
+    if panels:
+        if ax is not None:
+            raise ValueError("plot_history: panels=True draws its own figure, do not pass ax")
+        cols = min(ncols, len(labels))
+        rows = -(-len(labels) // cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3.2 * rows), squeeze=False)
+        for spare in axes.flat[len(labels):]:
+            spare.axis("off")
+        groups = [(a, {key: label}) for a, (key, label) in zip(axes.flat, labels.items())]
+        own_figure = True
+    else:
+        own_figure = ax is None
+        fig, ax = plt.subplots(figsize=(6, 3.4)) if own_figure else (ax.figure, ax)
+        groups = [(ax, labels)]
+    for a, group in groups:
+        for key, label in group.items():
+            for name, run in runs.items():
+                points = [(row["step"], row[key]) for row in run if key in row]
+                if not points:
+                    raise ValueError(f"plot_history: no row of {'the history' if name is None else repr(name)} "
+                                     f"has the key {key!r}")
+                steps, values = zip(*points)
+                # a line is named by its run and, where an axes holds several keys, its key
+                line_label = ": ".join(str(p) for p in (name, label if len(group) > 1 else None) if p is not None)
+                a.plot(steps, values, marker="o" if key.startswith("eval") else None, ms=3,
+                       label=line_label or None)
+        a.set(xlabel=xlabel, yscale="log" if log else "linear")
+        a.grid(alpha=0.3)
+        only = next(iter(group.values())) if len(group) == 1 else ""  # the label of a lone key
+        if panels:
+            a.set(title=only, ylabel=ylabel or "")
+        else:
+            a.set(ylabel=ylabel or only, title=title or "")
+    first = groups[0][0]
+    if first.get_legend_handles_labels()[0]:
+        first.legend(fontsize=8)
+    if panels and title:
+        fig.suptitle(title)
+    if own_figure:
+        fig.tight_layout()
+    return fig

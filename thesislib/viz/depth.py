@@ -1,5 +1,6 @@
 """Chapter 3's pictures: shifted windows and their mask, depth maps beside RGB (Fig. 4.8),
-error maps, training curves (Figs. 4.6–4.7) and per-class errors (Figs. 5.10–5.12)."""
+error maps and per-class errors (Figs. 5.10–5.12). The training curves (Figs. 4.6–4.7) are
+``common.plot_history``."""
 from __future__ import annotations
 
 from typing import Sequence
@@ -10,10 +11,9 @@ import torch
 from matplotlib.colors import ListedColormap
 
 from thesislib.models.swin import shifted_window_mask
-from thesislib.viz import colorize_depth
+from thesislib.viz.common import colorize_depth
 
-__all__ = ["show_depth_comparison", "show_shifted_windows", "show_training_curves",
-           "show_errors_by_class"]
+__all__ = ["show_depth_comparison", "show_errors_by_class", "show_shifted_windows"]
 
 
 def show_shifted_windows(H: int = 8, W: int = 8, window: int = 4) -> plt.Figure:
@@ -48,10 +48,20 @@ def show_shifted_windows(H: int = 8, W: int = 8, window: int = 4) -> plt.Figure:
     return fig
 
 
-def show_depth_comparison(rgb: np.ndarray, gt: np.ndarray, predictions: dict[str, np.ndarray],
+def _depth_map(depth: np.ndarray | torch.Tensor) -> np.ndarray:
+    """``[H, W]``, ``[1, H, W]`` or ``[1, 1, H, W]`` depth (array or tensor) → ``[H, W]`` float32."""
+    depth = depth.detach().cpu().numpy() if isinstance(depth, torch.Tensor) else np.asarray(depth)
+    return depth.reshape(depth.shape[-2:]).astype(np.float32)
+
+
+def show_depth_comparison(rgb: np.ndarray, gt: np.ndarray | torch.Tensor,
+                          predictions: dict[str, np.ndarray | torch.Tensor],
                           max_depth: float = 80.0, error_max: float = 0.5) -> plt.Figure:
     """Rows: RGB and ground truth, then per model its depth map and its absolute relative
-    error ``|d - d*| / d`` (left blank where the ground truth has no value)."""
+    error ``|d - d*| / d`` (left blank where the ground truth has no value). Depths are
+    metres, as arrays or as the tensors a model predicts (``[1, 1, H, W]`` or smaller)."""
+    gt = _depth_map(gt)
+    predictions = {name: _depth_map(pred) for name, pred in predictions.items()}
     n = 1 + len(predictions)
     fig, axes = plt.subplots(n, 2, figsize=(10, 1.9 * n + 0.4), squeeze=False)
     valid = (gt > 0) & (gt < max_depth)
@@ -70,18 +80,6 @@ def show_depth_comparison(rgb: np.ndarray, gt: np.ndarray, predictions: dict[str
     return fig
 
 
-def show_training_curves(histories: dict[str, Sequence[dict]], keys: Sequence[str] = ("loss",)) -> plt.Figure:
-    """The training loss (and any other history key) against the step, one line per model."""
-    fig, axes = plt.subplots(1, len(keys), figsize=(4.5 * len(keys), 3.2), squeeze=False)
-    for ax, key in zip(axes[0], keys):
-        for name, history in histories.items():
-            rows = [r for r in history if key in r]
-            ax.plot([r["step"] for r in rows], [r[key] for r in rows], label=name)
-        ax.set_xlabel("step"), ax.set_title(key), ax.legend()
-    fig.tight_layout()
-    return fig
-
-
 def show_errors_by_class(errors: dict[str, dict[str, float]], metric: str = "abs_rel") -> plt.Figure:
     """Grouped bars of ``errors[model][class]``: where each model's depth is worst."""
     names = list(errors)
@@ -95,8 +93,3 @@ def show_errors_by_class(errors: dict[str, dict[str, float]], metric: str = "abs
     ax.set_title(f"{metric} by semantic class of the ground-truth pixel")
     fig.tight_layout()
     return fig
-
-
-def to_numpy_depth(depth: torch.Tensor) -> np.ndarray:
-    """``[1, H, W]`` or ``[H, W]`` tensor → ``[H, W]`` float32 array."""
-    return depth.detach().cpu().numpy().reshape(depth.shape[-2:]).astype(np.float32)

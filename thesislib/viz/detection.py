@@ -1,5 +1,6 @@
 """Pictures of the detection chapter (thesis §3.1.3, §4.2.3): target assignment, detections,
-training curves (Fig. 4.10), precision–recall curves (Fig. 4.11) and the ablation (Table 4.7)."""
+the panels of the training curves (Fig. 4.10, drawn by ``common.plot_history``),
+precision–recall curves (Fig. 4.11) and the ablation (Table 4.7)."""
 from __future__ import annotations
 
 from typing import Sequence
@@ -7,9 +8,13 @@ from typing import Sequence
 import matplotlib.pyplot as plt
 import numpy as np
 
-from thesislib.viz import draw_boxes
+from thesislib.viz.common import draw_boxes
 
-__all__ = ["plot_ablation", "plot_pr_curves", "plot_training_curves", "show_detections", "show_target_assignment"]
+__all__ = ["TRAINING_CURVES", "plot_ablation", "plot_pr_curves", "show_detections", "show_target_assignment"]
+
+#: Fig. 4.10's panels, history key -> title: ``plot_history(runs, TRAINING_CURVES, panels=True)``.
+TRAINING_CURVES = {"box": "box loss", "obj": "objectness loss", "cls": "class loss",
+                   "eval_precision": "precision", "eval_recall": "recall", "eval_map50": "mAP@0.5"}
 
 
 def show_target_assignment(image: np.ndarray, box: Sequence[float], level, stride: int,
@@ -69,24 +74,6 @@ def show_detections(images: Sequence[np.ndarray], predictions: Sequence[dict], t
         ax.imshow(draw_boxes(image, np.asarray(pred["boxes"]), labels=[0] * len(captions), captions=captions))
         if titles is not None:
             ax.set_title(titles[i], fontsize=9)
-    fig.tight_layout()
-    return fig
-
-
-def plot_training_curves(histories: dict[str, list[dict]]) -> plt.Figure:
-    """Box, objectness and class losses, precision, recall and mAP against steps (Fig. 4.10)."""
-    keys = [("box", "box loss"), ("obj", "objectness loss"), ("cls", "class loss"),
-            ("eval_precision", "precision"), ("eval_recall", "recall"), ("eval_map50", "mAP@0.5")]
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6))
-    for ax, (key, label) in zip(axes.flat, keys):
-        for name, history in histories.items():
-            rows = [r for r in history if key in r]
-            ax.plot([r["step"] for r in rows], [r[key] for r in rows], marker="o" if key.startswith("eval") else None,
-                    ms=3, label=name)
-        ax.set_title(label)
-        ax.set_xlabel("step")
-        ax.grid(alpha=0.3)
-    axes.flat[0].legend(fontsize=8)
     fig.tight_layout()
     return fig
 
