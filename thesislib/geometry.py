@@ -38,14 +38,16 @@ def fit_height_prior(dataset: Dataset) -> float:
     """The height prior ``H`` (metres) of the box-height baseline: the median of
     ``d * h / f_y`` over every box of ``dataset`` with a distance (the module docstring).
 
-    Pass an unflipped dataset: a flipping one draws from torch's RNG on every item, which
-    would move every later draw (heights and ``f_y`` do not change under a flip)."""
+    A flipping training set gives the same prior (heights, distances and ``f_y`` do not change
+    under a horizontal flip), and the fit leaves torch's RNG as it found it: the flips it
+    draws would otherwise move every later draw of the training that follows."""
     ratios = []
-    for i in range(len(dataset)):
-        item = dataset[i]
-        ok = torch.isfinite(item["distances"])
-        heights = item["boxes"][ok, 3] - item["boxes"][ok, 1]
-        ratios.append((item["distances"][ok] * heights / item["camera"][1]).numpy())
+    with torch.random.fork_rng(devices=[]):
+        for i in range(len(dataset)):
+            item = dataset[i]
+            ok = torch.isfinite(item["distances"])
+            heights = item["boxes"][ok, 3] - item["boxes"][ok, 1]
+            ratios.append((item["distances"][ok] * heights / item["camera"][1]).numpy())
     ratios = np.concatenate(ratios) if ratios else np.zeros(0)
     if len(ratios) == 0:
         raise ValueError("the dataset has no box with a distance to fit a height prior on")

@@ -33,7 +33,7 @@ from thesislib.geometry import BASELINES, pinhole_distance
 from thesislib.losses.yolo import YOLOLossConfig, build_targets
 from thesislib.metrics.detection import mean_average_precision
 from thesislib.metrics.distance import THESIS_BINS, distance_report, distance_rmse, match_detections
-from thesislib.models.yolov5 import decode, decode_distance
+from thesislib.models.yolo_head import decode, decode_distance
 from thesislib.ops.boxes import box_iou_pairwise, cxcywh_to_xyxy
 from thesislib.tasks import detection as detection_task
 from thesislib.tasks.detection import DetectorRun, train_detector

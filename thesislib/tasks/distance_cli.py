@@ -1,159 +1,223 @@
-"""``python -m thesislib distance train|eval|ablation``: vehicle distance at full scale (§4.1.4, §4.2.4).
+"""``python -m thesislib distance train|eval|study``: vehicle distance at full scale (§4.1.4, §4.2.4).
 
-* ``train --data PATH --model yolov7-cbam-tr --out runs/distance [--hyp thesis|v7] [--size 640 640]
-  [--distance z|euclidean] [--max-distance 100] [--per-class] [key=value ...]``: a KITTI-object
-  folder (``training/{image_2,label_2,calib}``); the thesis' lr 0.01, batch 1, 5000
-  iterations are the defaults (``THESIS_TRAIN``), ``--hyp v7`` selects YOLOv7's SGD settings
-  at batch 16 for 300 epochs and its loss gains, ``--epochs N`` trains N passes over the
-  training frames under either (instead of 5000 iterations or 300 epochs; not together with
-  ``max_steps=``), ``--distance-term metres|normalised`` picks the form of Eq. 3.35
-  (``losses.yolo``), and ``key=value`` overrides any ``TrainConfig`` field. Without ``--data``
-  it trains on SynthRoad frames.
-* ``eval --checkpoint runs/distance/ckpt-*.pt --data PATH``: distance RMSE overall and per
-  0–10 / 10–20 / > 20 m bin, missed and false detections, the pinhole baselines, mAP@0.5.
-* ``ablation --out results/distance_ablation.json [--gain 100] [--distance-term normalised]``:
-  Tables 4.9/4.10/5.6's variants × seeds on SynthRoad at a CPU-sized budget
-  (``thesislib.tasks.distance_ablation``); ``--distance-term metres`` trains with Eq. 3.35 in
-  metres, as the thesis writes it.
+Every verb is driven by one dataclass (``--config run.yaml key=value ...``, nested fields
+dotted; ``--help`` lists them with their defaults):
+
+* ``train [--data PATH] [--out runs/distance]``, :class:`DistanceTrainConfig`: a KITTI-object
+  folder (``training/{image_2,label_2,calib}``) read at KITTI's "moderate" difficulty, or,
+  without ``--data``, SynthRoad frames (``data.detection.synthroad_detection``). The thesis'
+  SGD at lr 0.01, batch 1 for 5000 iterations is the default (``train.*``,
+  ``tasks.distance.THESIS_TRAIN``); training length is ``train.max_steps``, in steps (for
+  YOLOv7's own settings: ``train.batch_size=16 loss.box=0.05 loss.obj=0.7 loss.cls=0.3`` and
+  ``train.max_steps`` = epochs x frames // 16). ``loss.distance_term=metres`` trains Eq. 3.35
+  in metres, as the thesis writes it (``losses.yolo``).
+* ``eval --checkpoint runs/distance/ckpt-*.pt [--data PATH]``, :class:`DistanceEvalConfig`: the
+  model is rebuilt from the checkpoint (``models.load``); distance RMSE overall and per 0–10 /
+  10–20 / > 20 m bin, missed and false detections, the pinhole baselines, mAP@0.5.
+* ``study [--out results/distance_ablation.json]``, ``tasks.distance_ablation.DistanceStudy``:
+  Tables 4.9/4.10/5.6's variants x seeds on SynthRoad at a CPU-sized budget, e.g.
+  ``'seeds=[0, 1, 2]'``, ``'variants=[""]' distance_gain=1`` or ``distance_term=metres``.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
-import sys
+import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-import yaml
 
 from thesislib import models
-from thesislib.checkpoint import load_checkpoint
-from thesislib.cli import add_config_arguments, parse_overrides
-from thesislib.data.detection import DetectionDataset
-from thesislib.data.synthetic import SynthRoad
+from thesislib.config import ConfigError, Verb, check_choice
+from thesislib.data.detection import DISTANCE_KINDS, DetectionDataset, kitti_moderate, synthroad_detection
 from thesislib.engine import TrainConfig
-from thesislib.losses.yolo import DISTANCE_TERMS, YOLOLossConfig
+from thesislib.geometry import fit_height_prior
+from thesislib.losses.yolo import YOLOLossConfig
 from thesislib.tasks import distance as task
-from thesislib.tasks import distance_ablation as ablation
+from thesislib.tasks.distance_ablation import DistanceStudy, run_study, summary_rows
 
-MODEL_KEYS = ("num_classes", "width", "distance", "distance_per_class", "max_distance")
+__all__ = ["TASK", "VERBS", "DistanceEvalConfig", "DistanceTrainConfig", "ThesisTraining", "distance_models"]
 
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=("train", "eval", "ablation"))
-    parser.add_argument("--data", type=Path, default=None, help="KITTI-object folder; none: SynthRoad")
-    parser.add_argument("--model", default="yolov7-cbam-tr", metavar="NAME",
-                        choices=[n for n in models.available() if n.startswith(("yolov7", "yolov5"))])
-    parser.add_argument("--num-classes", type=int, default=1, help="1: every Car/Van/Truck is 'vehicle'")
-    parser.add_argument("--per-class", action="store_true", help="one distance per class (Eq. 3.35's class-aware form)")
-    parser.add_argument("--distance", choices=("z", "euclidean"), default="z", help="forward z or Euclidean range")
-    parser.add_argument("--max-distance", type=float, default=100.0, help="metres, the head's range")
-    parser.add_argument("--gain", type=float, default=100.0, help="omega of Eq. 3.35")
-    parser.add_argument("--distance-term", choices=DISTANCE_TERMS, default=YOLOLossConfig.distance_term,
-                        help="Eq. 3.35 on metres (the thesis) or on distance / max-distance (losses.yolo)")
-    parser.add_argument("--height-prior", type=float, default=None,
-                        help="eval: metres, of the box-height baseline (default: fitted on the evaluated frames)")
-    parser.add_argument("--size", type=int, nargs=2, default=[640, 640], metavar=("H", "W"))
-    parser.add_argument("--hyp", choices=("thesis", "v7"), default="thesis")
-    parser.add_argument("--epochs", type=int, default=None,
-                        help="train: passes over the training frames (default: 5000 iterations for --hyp thesis, "
-                             "300 epochs for --hyp v7)")
-    parser.add_argument("--width", type=float, default=None, help="channel multiple (default: as released)")
-    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--checkpoint", type=Path, default=None, help="eval: a ckpt-*.pt file")
-    parser.add_argument("--out", type=Path, default=None, help="train: checkpoint folder; ablation: JSON file")
-    parser.add_argument("--frames", type=int, default=2800, help="SynthRoad training frames (thesis: 7:3 of 4,000)")
-    parser.add_argument("--variants", nargs="+", default=["plain", "cbam", "cbam-tr"],
-                        help="ablation: name suffixes (plain, sk, cbam, gam, cbam-tr)")
-    parser.add_argument("--base", default=ablation.AblationConfig.base, help="ablation: yolov7-tiny or yolov7")
-    parser.add_argument("--seeds", type=int, nargs="+", default=list(ablation.AblationConfig.seeds))
-    parser.add_argument("--steps", type=int, default=ablation.AblationConfig.steps, help="ablation: steps per run")
-    parser.add_argument("--batch-size", type=int, default=ablation.AblationConfig.batch_size, help="ablation")
-    parser.add_argument("--train-frames", type=int, default=ablation.AblationConfig.train_frames)
-    parser.add_argument("--val-frames", type=int, default=ablation.AblationConfig.val_frames)
-    add_config_arguments(parser)
+#: The models' registry task of this chapter (``models.available(task=TASK)``).
+TASK = "distance"
+#: Where training and evaluation run unless ``train.device`` / ``device`` say otherwise.
+_DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
 
 
-def _dataset(args: argparse.Namespace, train: bool) -> DetectionDataset:
-    root = args.data
-    if root is None:  # SynthRoad, rendered and exported once per folder
-        root = Path("runs/synthroad_distance") / ("train" if train else "val")
-        if not (root / "training").exists():
-            n = args.frames if train else max(args.frames * 3 // 7, 1)
-            SynthRoad(seed=0, size=tuple(args.size)).export_kitti(root, n, start=0 if train else 10**6)
-    return DetectionDataset(root, tuple(args.size), flip=train, distance=args.distance,
-                            max_distance=args.max_distance)
+def distance_models() -> list[str]:
+    """The registered models this chapter trains (YOLO detectors with a distance output)."""
+    # TRANSITION: until the registry carries task tags, the YOLOv7 family is the chapter's.
+    return models.available(task=TASK) or [n for n in models.available() if n.startswith("yolov7")]
 
 
-def _train(args: argparse.Namespace) -> int:
-    base = task.THESIS_TRAIN if args.hyp == "thesis" else task.V7_TRAIN
-    loss_cfg = dataclasses.replace(YOLOLossConfig() if args.hyp == "thesis" else task.V7_LOSS, distance=args.gain,
-                                   distance_term=args.distance_term)
-    if args.epochs is not None and args.epochs < 1:
-        raise SystemExit(f"--epochs must be >= 1, got {args.epochs}")
-    train_set = _dataset(args, train=True)
-    defaults = dataclasses.asdict(base) | dict(device=args.device, checkpoint_dir=str(args.out or "runs/distance"))
-    # The preset, then the yaml file, then key=value overrides, later ones winning (JSON is YAML).
-    from_file = yaml.safe_load(args.config.read_text()) or {} if args.config else {}
-    config = parse_overrides(TrainConfig, None, [f"{k}={json.dumps(v)}" for k, v in (defaults | from_file).items()]
-                             + list(args.overrides))
-    explicit_steps = "max_steps" in from_file or any(o.partition("=")[0].strip() == "max_steps" for o in args.overrides)
-    if args.epochs is not None and explicit_steps:
-        raise SystemExit("give the length of training once: --epochs or max_steps=, not both")
-    epochs = args.epochs if args.epochs is not None else (300 if args.hyp == "v7" and not explicit_steps else None)
-    if epochs is not None:  # full batches per epoch, as engine.Trainer counts them
-        config = dataclasses.replace(config, max_steps=epochs * max(len(train_set) // config.batch_size, 1))
-    run = task.train_distance(args.model, train_set, config, loss_cfg, num_classes=args.num_classes,
-                              distance_per_class=args.per_class, max_distance=args.max_distance,
-                              **({} if args.width is None else {"width": args.width}))
+@dataclass(frozen=True)
+class ThesisTraining(TrainConfig):
+    """``engine.TrainConfig`` whose defaults are the thesis' (``tasks.distance.THESIS_TRAIN``:
+    SGD, lr 0.01, batch 1, 5000 steps), written to ``runs/distance`` on the best device.
+
+    A class, not a default value: ``train.max_steps=...`` builds the nested config from its
+    class's defaults, so a default instance would lose the thesis' other fields."""
+
+    max_steps: int = task.THESIS_TRAIN.max_steps
+    batch_size: int = task.THESIS_TRAIN.batch_size
+    lr: float = task.THESIS_TRAIN.lr
+    optimizer: str = task.THESIS_TRAIN.optimizer
+    weight_decay: float = task.THESIS_TRAIN.weight_decay
+    momentum: float = task.THESIS_TRAIN.momentum
+    checkpoint_dir: str | None = "runs/distance"
+    device: str = _DEVICE
+
+
+@dataclass(frozen=True)
+class DistanceTrainConfig:
+    """``distance train``: the model, its data and its training (thesis §4.1.4, §4.2.4).
+
+    Attributes:
+        model: a registry name of :func:`distance_models` (the thesis: YOLOv7-CBAM-Transformer).
+        width: channel multiple (``None``: as released).
+        num_classes: 1: every Car/Van/Truck is "vehicle".
+        per_class: one distance per class (Eq. 3.35's class-aware form).
+        distance: ``"z"`` (forward distance) or ``"euclidean"`` (``data.detection``).
+        max_distance: metres, the head's range; labels beyond it have no distance.
+        size: ``(H, W)`` of the network input, multiples of 32.
+        frames: SynthRoad training frames without ``--data`` (the thesis: 7 in 10 of 4,000).
+        train: the engine's config; the thesis' SGD, lr 0.01, batch 1, 5000 steps.
+        loss: the YOLO loss and Eq. 3.35's gain (omega 100) and form.
+    """
+
+    model: str = "yolov7-cbam-tr"
+    width: float | None = None
+    num_classes: int = 1
+    per_class: bool = False
+    distance: str = "z"
+    max_distance: float = 100.0
+    size: tuple[int, int] = (640, 640)
+    frames: int = 2800
+    train: ThesisTraining = ThesisTraining()
+    loss: YOLOLossConfig = YOLOLossConfig()
+
+    def __post_init__(self) -> None:
+        check_choice("model", self.model, distance_models(), "a model of the distance chapter")
+        check_choice("distance", self.distance, DISTANCE_KINDS, "a distance kind")
+
+
+@dataclass(frozen=True)
+class DistanceEvalConfig:
+    """``distance eval``: how a checkpoint is scored (the model itself comes from the checkpoint).
+
+    Attributes:
+        size: ``(H, W)`` of the network input, multiples of 32.
+        frames: SynthRoad held-out frames without ``--data`` (the thesis: 3 in 10 of 4,000).
+        distance: ``"z"`` or ``"euclidean"``, as trained.
+        conf_threshold: detections scored by the thesis' protocol.
+        height_prior: metres, of the box-height baseline (``None``: fitted on the evaluated frames).
+        batch_size, device: of the evaluation.
+    """
+
+    size: tuple[int, int] = (640, 640)
+    frames: int = 1200
+    distance: str = "z"
+    conf_threshold: float = 0.25
+    height_prior: float | None = None
+    batch_size: int = 8
+    device: str = _DEVICE
+
+    def __post_init__(self) -> None:
+        check_choice("distance", self.distance, DISTANCE_KINDS, "a distance kind")
+
+
+@contextlib.contextmanager
+def _frames(data: Path | None, size: tuple[int, int], n: int, distance: str, max_distance: float, train: bool):
+    """The training (flipped) or evaluation frames: a KITTI-object folder at the "moderate"
+    difficulty, or SynthRoad frames rendered into a temporary folder for the verb's duration."""
+    options = dict(distance=distance, max_distance=max_distance)
+    if data is not None:
+        try:
+            yield DetectionDataset(data, size, flip=train, **kitti_moderate(size[0]), **options)
+        except FileNotFoundError as error:
+            raise ConfigError(f"--data {data}: {error}") from error
+        return
+    with tempfile.TemporaryDirectory(prefix="thesislib_distance_") as tmp:
+        # The recipe renders both splits; the split this verb does not read gets one frame.
+        train_set, val_set = synthroad_detection(tmp, size, n if train else 1, 1 if train else n, **options)
+        yield train_set if train else val_set
+
+
+def _train(cfg: DistanceTrainConfig, args: argparse.Namespace) -> int:
+    config = cfg.train if args.out is None else dataclasses.replace(cfg.train, checkpoint_dir=str(args.out))
+    with _frames(args.data, cfg.size, cfg.frames, cfg.distance, cfg.max_distance, train=True) as train_set:
+        run = task.train_distance(cfg.model, train_set, config, cfg.loss, num_classes=cfg.num_classes,
+                                  distance_per_class=cfg.per_class, max_distance=cfg.max_distance,
+                                  **({} if cfg.width is None else {"width": cfg.width}))
     print(json.dumps(run.history[-1], indent=1))
     return 0
+
+
+def _load(checkpoint: Path) -> torch.nn.Module:
+    """The distance model a checkpoint holds; another chapter's model is a ConfigError."""
+    model = models.load(checkpoint, task=TASK if models.available(task=TASK) else None)
+    if getattr(getattr(model, "detect", None), "num_distance", 0) == 0:
+        raise ConfigError(f"checkpoint {checkpoint} holds a {type(model).__name__} without a distance output, "
+                          "not a model of the distance chapter")
+    return model
 
 
 def _finite(value):
     return None if isinstance(value, float) and math.isnan(value) else value
 
 
-def _eval(args: argparse.Namespace) -> int:
+def _eval(cfg: DistanceEvalConfig, args: argparse.Namespace) -> int:
     if args.checkpoint is None:
-        raise SystemExit("eval needs --checkpoint runs/distance/ckpt-XXXXXXXX.pt")
-    state = load_checkpoint(args.checkpoint)
-    name = state.get("model_name") or args.model
-    config = state.get("model_config") or {}
-    model = models.create(name, **{k: v for k, v in config.items() if k in MODEL_KEYS})
-    load_checkpoint(args.checkpoint, model, model_name=name)
-    model.to(args.device)
-    data = _dataset(args, train=False)
-    prior = args.height_prior if args.height_prior is not None else task.fit_height_prior(data)
-    out = task.evaluate_distance(model, data, height_prior=prior, device=args.device)
+        raise ConfigError("eval needs --checkpoint runs/distance/ckpt-XXXXXXXX.pt")
+    model = _load(args.checkpoint).to(cfg.device)
+    with _frames(args.data, cfg.size, cfg.frames, cfg.distance, model.detect.max_distance, train=False) as data:
+        prior = cfg.height_prior if cfg.height_prior is not None else fit_height_prior(data)
+        out = task.evaluate_distance(model, data, conf_threshold=cfg.conf_threshold, height_prior=prior,
+                                     batch_size=cfg.batch_size, device=cfg.device)
 
     def summary(report: dict) -> dict:
         return {k: _finite(report[k]) for k in ("rmse", "mae", "rel", "count", "missed", "false")} | {
             "per_bin": [{k: _finite(v) for k, v in b.items()} for b in report["per_bin"]]}
 
-    result = dict(model=summary(out.model), map50=out.detection["map50"],
+    result = dict(model=summary(out.model), map50=out.detection["map50"], height_prior=prior,
                   **{f"pinhole_{k}": summary(v) for k, v in out.baselines.items()})
     print(json.dumps(result, indent=1))
     return 0
 
 
-def _ablation(args: argparse.Namespace) -> int:
-    size = tuple(args.size) if args.size != [640, 640] else ablation.AblationConfig.image_size
-    variants = tuple("" if v == "plain" else f"-{v}" for v in args.variants)
-    width = args.width if args.width is not None else ablation.AblationConfig.width
-    cfg = dataclasses.replace(ablation.AblationConfig(), base=args.base, width=width, variants=variants,
-                              seeds=tuple(args.seeds), steps=args.steps, batch_size=args.batch_size,
-                              distance_gain=args.gain, distance_term=args.distance_term, image_size=size,
-                              train_frames=args.train_frames, val_frames=args.val_frames)
-    command = "python -m thesislib " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["distance"] else None
-    report = ablation.run_ablation(cfg, out=args.out or "results/distance_ablation.json", progress=True,
-                                   command=command)
-    for row in ablation.summary_rows(report):
+def _study(cfg: DistanceStudy, args: argparse.Namespace) -> int:
+    report = run_study(cfg, out=args.out or "results/distance_ablation.json", progress=True)
+    for row in summary_rows(report):
         print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()})
     return 0
 
 
-def main(args: argparse.Namespace) -> int:
-    return {"train": _train, "eval": _eval, "ablation": _ablation}[args.action](args)
+def _data_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", type=Path, default=None, help="KITTI-object folder; none: SynthRoad frames")
+
+
+def _train_flags(parser: argparse.ArgumentParser) -> None:
+    _data_flag(parser)
+    parser.add_argument("--out", type=Path, default=None, help="checkpoint folder (default: train.checkpoint_dir)")
+
+
+def _eval_flags(parser: argparse.ArgumentParser) -> None:
+    _data_flag(parser)
+    parser.add_argument("--checkpoint", type=Path, default=None, help="a ckpt-*.pt file of `distance train`")
+
+
+def _study_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=None, help="results JSON (default: results/distance_ablation.json)")
+
+
+VERBS = [
+    Verb("train", "train a YOLO detector with distances (Eq. 3.35)", _train, DistanceTrainConfig, _train_flags),
+    Verb("eval", "distance RMSE per range of a checkpoint, beside the pinhole baselines", _eval,
+         DistanceEvalConfig, _eval_flags),
+    Verb("study", "Tables 4.9/4.10/5.6: variants x seeds at one budget (results file)", _study, DistanceStudy,
+         _study_flags),
+]
