@@ -1,12 +1,13 @@
 """MOTChallenge files: the bundled TUD samples, round trips, KITTI conversion, bad input."""
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from thesislib.data.kitti import KittiObject, read_tracking_labels
-from thesislib.data.mot import (CONF, FRAME, H, ID, W, X, X3D, Y, Z3D, kitti_tracking_to_mot,
-                                read_mot, read_seqinfo, write_mot, write_seqinfo)
+from thesislib.data.mot import (CONF, FRAME, H, ID, W, X, X3D, Y, Z3D, frames_to_mot, kitti_to_mot,
+                                kitti_tracking_to_mot, read_mot, read_seqinfo, write_mot, write_seqinfo)
 from thesislib.data.paths import SAMPLES_DIR, sample_path
 
 MOT = SAMPLES_DIR / "mot_motmetrics"
@@ -69,6 +70,27 @@ def test_kitti_box_becomes_top_left_width_height():
                                                    track_id=-1)], frame_offset=0)
     np.testing.assert_array_equal(rows[:, [FRAME, ID, X, Y, W, H, Z3D]],
                                   [[4, 3, 10, 20, 40, 60, -1]])
+
+
+def test_kitti_to_mot_splits_evaluated_and_ignored_as_the_devkit():
+    objects = read_tracking_labels(SAMPLES_DIR / "kitti_tracking" / "training" / "label_02" / "0001.txt")
+    gt, ignored = kitti_to_mot(objects, min_height=25)
+    vehicles = kitti_tracking_to_mot(objects)[:, :6]  # every car and van, sorted
+    assert len(gt) + len(ignored) == len(vehicles) + sum(o.type == "DontCare" for o in objects)
+    assert np.all(gt[:, H] >= 25) and np.array_equal(gt, gt[np.lexsort((gt[:, ID], gt[:, FRAME]))])
+    evaluated = {tuple(r) for r in gt}
+    assert evaluated <= {tuple(r) for r in vehicles}
+    every, none_ignored = kitti_to_mot(objects, min_height=0, max_occlusion=3, max_truncation=2)
+    np.testing.assert_array_equal(every, vehicles)
+    assert len(none_ignored) == sum(o.type == "DontCare" for o in objects)
+
+
+def test_frames_to_mot_rows_and_filter():
+    frame = SimpleNamespace(track_ids=np.array([4, 9]), boxes=np.array([[10.0, 20, 50, 80], [0, 0, 5, 5]]),
+                            occlusion=np.array([0.0, 0.0]), truncation=np.array([0.0, 0.6]))
+    gt, ignored = frames_to_mot([frame, frame], min_height=10, max_truncation=0.5)
+    np.testing.assert_array_equal(gt, [[1, 4, 10, 20, 40, 60], [2, 4, 10, 20, 40, 60]])
+    np.testing.assert_array_equal(ignored[:, :2], [[1, 9], [2, 9]])
 
 
 def test_seqinfo_round_trip(tmp_path):

@@ -6,6 +6,7 @@ import pytest
 
 from thesislib import cli
 from thesislib.data import mot
+from thesislib.data.tracking import SiamPairDataset
 from thesislib.metrics import clear_mot
 from thesislib.models.siamrpn import SiamRPNConfig
 from thesislib.tasks import tracking as task
@@ -29,7 +30,7 @@ def test_duplicate_ids_in_one_ground_truth_frame_are_named(tmp_path):
     mot.write_mot(tmp_path / "seq" / "gt" / "gt.txt", duplicated)
     mot.write_mot(tmp_path / "res" / "seq.txt", GT)
     with pytest.raises(ValueError, match="appears more than once"):
-        cli.main(["track", "eval", "--data", str(tmp_path), "--results", str(tmp_path / "res")])
+        cli.main(["track", "eval", "--data", str(tmp_path), f"results={tmp_path / 'res'}"])
 
 
 def test_negative_widths_are_rejected_everywhere():
@@ -100,7 +101,7 @@ def test_training_pairs_need_usable_vehicles():
     tiny = [SimpleNamespace(image=np.zeros((50, 50, 3), np.uint8), boxes=np.array([[0, 0, 3, 3]], np.float32),
                             track_ids=np.array([1])) for _ in range(3)]
     with pytest.raises(ValueError, match="no vehicle of at least 8.0 px"):
-        task.SiamPairDataset([tiny], SiamRPNConfig())
+        SiamPairDataset([tiny], SiamRPNConfig())
 
 
 def test_cli_names_what_is_missing(tmp_path):
@@ -111,4 +112,4 @@ def test_cli_names_what_is_missing(tmp_path):
     with pytest.raises(FileNotFoundError, match="no detections"):
         cli.main(["track", "run", "--data", str(tmp_path), "--out", str(tmp_path / "out")])
     with pytest.raises(FileNotFoundError, match="no results"):
-        cli.main(["track", "eval", "--data", str(tmp_path), "--results", str(tmp_path / "empty")])
+        cli.main(["track", "eval", "--data", str(tmp_path), f"results={tmp_path / 'empty'}"])

@@ -1,8 +1,8 @@
-"""Tracking glue (``thesislib.tasks.tracking``): SiamRPN pairs and training, detectors, ground
-truth tables, evaluation over sequences (checked against py-motmetrics), OPE curves, the CLI."""
+"""Tracking glue (``thesislib.tasks.tracking``) and its data (``thesislib.data.tracking``,
+``data.mot``): SiamRPN pairs and training, detectors, ground truth tables, evaluation over
+sequences (checked against py-motmetrics), OPE curves, the study (the CLI: test_cli_tracking.py)."""
 import dataclasses
 import json
-import shutil
 from types import SimpleNamespace
 
 import motmetrics as mm
@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from thesislib import cli, models
+from thesislib import models, study
 from thesislib.data import SynthRoad, mot, sample_path
+from thesislib.data.tracking import SiamPairDataset, drive_truth, evaluated_vehicles, synthroad_drives
 from thesislib.metrics import clear_mot, ope_curves
-from thesislib.metrics.tracking import box_iou_xywh
 from thesislib.models.siamrpn import SiamRPNConfig
+from thesislib.ops.boxes import box_iou_xywh
 from thesislib.tasks import tracking as task
 
 SMALL = dict(width=0.0625, template_size=111, search_size=175)
@@ -34,7 +35,7 @@ def _square_drive(n_frames=6, size=(120, 200)):
 
 def test_pairs_put_the_later_box_where_the_crop_shows_it():
     cfg = SiamRPNConfig(**SMALL)
-    pairs = task.SiamPairDataset([_square_drive()], cfg, num_pairs=8, max_gap=2, shift=10, scale=0.1)
+    pairs = SiamPairDataset([_square_drive()], cfg, num_pairs=8, max_gap=2, shift=10, scale=0.1)
     for i in range(8):
         item = pairs[i]
         assert item["z"].shape == (3, 111, 111) and item["x"].shape == (3, 175, 175)
@@ -46,13 +47,13 @@ def test_pairs_put_the_later_box_where_the_crop_shows_it():
         assert abs(xs.min() - (x1 + 0.5)) <= 1 and abs(xs.max() + 1 - (x2 + 0.5)) <= 1
         assert abs(ys.min() - (y1 + 0.5)) <= 1 and abs(ys.max() + 1 - (y2 + 0.5)) <= 1
         assert (item["label"] == 1).sum() > 0 and (item["label"] >= 0).sum() == 64
-    again = task.SiamPairDataset([_square_drive()], cfg, num_pairs=8, max_gap=2, shift=10, scale=0.1)
+    again = SiamPairDataset([_square_drive()], cfg, num_pairs=8, max_gap=2, shift=10, scale=0.1)
     assert torch.equal(pairs[3]["x"], again[3]["x"]), "pair i is seeded by (seed, i)"
 
 
 def test_train_siamrpn_runs_on_the_trainer_and_checks_the_config():
     cfg = SiamRPNConfig(**SMALL)
-    pairs = task.SiamPairDataset([_square_drive(8)], cfg, num_pairs=8)
+    pairs = SiamPairDataset([_square_drive(8)], cfg, num_pairs=8)
     config = dataclasses.replace(task.THESIS_TRAIN, max_steps=3, batch_size=4, lr=1e-3, log_every=1, progress=False)
     run = task.train_siamrpn(pairs, config, **SMALL)
     losses = [h["loss"] for h in run.history if "loss" in h]
@@ -63,7 +64,7 @@ def test_train_siamrpn_runs_on_the_trainer_and_checks_the_config():
 
 def test_pair_loss_of_the_initial_and_the_uninformed_network():
     cfg = SiamRPNConfig(**SMALL)
-    pairs = task.SiamPairDataset([_square_drive(8)], cfg, num_pairs=6)
+    pairs = SiamPairDataset([_square_drive(8)], cfg, num_pairs=6)
     uninformed = task.pair_loss(None, pairs, batch_size=4)
     # equal logits: ln 2 per sampled anchor; zero deltas: the L1 norm of the targets' deltas
     assert uninformed["cls"] == pytest.approx(np.log(2), abs=1e-6)
@@ -106,7 +107,7 @@ def test_noisy_detections_without_noise_are_the_ground_truth():
 
 def test_conf_threshold_is_chosen_by_mota_and_filters_like_the_detector():
     drive = _square_drive(8)
-    truth = [task.frames_to_mot(drive)]
+    truth = [mot.frames_to_mot(drive)]
     alarm = np.array([[150.0, 5.0, 170.0, 25.0]])  # a false alarm, scored 0.35, in every frame
     detections = [[(np.concatenate([f.boxes, alarm]), np.array([0.8, 0.35])) for f in drive]]
     kept = task.above_score(detections, 0.5)
@@ -137,7 +138,7 @@ def test_replay_detector_and_model_detector():
 
 def test_frames_to_mot_splits_small_vehicles():
     drive = SynthRoad(seed=4, size=(128, 416)).sequence(5)
-    gt, ignored = task.frames_to_mot(drive, min_height=20)
+    gt, ignored = mot.frames_to_mot(drive, min_height=20)
     assert len(gt) + len(ignored) == sum(len(f.boxes) for f in drive)
     assert (gt[:, 5] >= 20).all() and (ignored[:, 5] < 20).all() if len(ignored) else True
     assert set(gt[:, 0]) <= set(range(1, 6))
@@ -212,7 +213,7 @@ def test_follow_single_with_an_oracle():
 
 def test_follow_every_keeps_vehicles_seen_long_enough():
     drives = [_square_drive(5), _square_drive(12)]
-    truth = [task.frames_to_mot(d) for d in drives]
+    truth = [mot.frames_to_mot(d) for d in drives]
     predicted, true, vehicles = task.follow_every(task.StandStill, drives, truth, min_frames=10)
     assert vehicles == 1 and predicted.shape == true.shape == (11, 4)  # only the 12-frame drive's vehicle
     np.testing.assert_allclose(predicted, np.tile(true[:1] - np.r_[3, 1, 0, 0], (11, 1)))  # the first box, kept
@@ -227,83 +228,15 @@ def test_multitracker_with_siamrpn_keeps_ids_on_clean_detections():
     siam = models.create("siamrpn-alexnet", **SMALL).eval()
     tracker = task.make_multitracker(task.ReplayDetector(detections), siam, iou_threshold=0.3)
     rows = tracker.run([f.image for f in frames])
-    gt, _ = task.frames_to_mot(frames)
+    gt, _ = mot.frames_to_mot(frames)
     result = clear_mot(gt, rows)
     assert result["MOTA"] == 1.0 and len(np.unique(rows[:, 1])) == 1
-
-
-def test_cli_run_and_eval_on_kitti_labels(tmp_path, capsys):
-    data = tmp_path / "kitti"
-    for folder in ("label_02", "image_02"):
-        (data / "training" / folder).mkdir(parents=True)
-    shutil.copy(sample_path("kitti_tracking", "training", "label_02", "0012.txt"), data / "training" / "label_02")
-    out = tmp_path / "results"
-    assert cli.main(["track", "run", "--data", str(data), "--from-gt", "0", "0", "0", "--out", str(out)]) == 0
-    rows = mot.read_mot(out / "0012.txt")
-    assert rows[:, 0].min() == 1 and rows.shape[1] == 10
-    capsys.readouterr()
-    assert cli.main(["track", "eval", "--data", str(data), "--results", str(out)]) == 0
-    report = capsys.readouterr().out
-    import json
-    table = json.loads(report)
-    assert table["0012"]["MOTA"] > 0.97 and table["0012"]["FN"] == 0 and table["0012"]["FP"] == 0
-    assert table["0012"]["MOTP_eq338"] == pytest.approx(0.0, abs=1e-9)  # detections are the labels
-    assert cli.main(["track", "run", "--data", str(data), "--from-gt", "0", "0", "0", "--cost", "centre-distance",
-                     "--max-distance", "0.4", "--out", str(tmp_path / "centre")]) == 0
-    capsys.readouterr()
-    assert cli.main(["track", "eval", "--data", str(data), "--results", str(tmp_path / "centre")]) == 0
-    assert json.loads(capsys.readouterr().out)["0012"]["MOTA"] > 0.97
-    with pytest.raises(SystemExit):
-        cli.main(["track", "run", "--data", str(data), "--from-gt", "0", "0", "0", "--cost", "euclid"])
-
-
-def test_cli_eval_reproduces_the_published_tud_values(tmp_path, capsys):
-    results = tmp_path / "results"
-    results.mkdir()
-    for name in ("TUD-Campus", "TUD-Stadtmitte"):
-        (tmp_path / "mot" / name / "gt").mkdir(parents=True)
-        shutil.copy(sample_path("mot_motmetrics", name, "gt.txt"), tmp_path / "mot" / name / "gt" / "gt.txt")
-        shutil.copy(sample_path("mot_motmetrics", name, "test.txt"), results / f"{name}.txt")
-    assert cli.main(["track", "eval", "--data", str(tmp_path / "mot"), "--results", str(results)]) == 0
-    import json
-    table = json.loads(capsys.readouterr().out)
-    assert round(table["TUD-Campus"]["MOTA"], 6) == 0.526462 and table["TUD-Campus"]["IDSW"] == 7
-    assert round(table["OVERALL"]["MOTA"], 6) == 0.555116 and table["OVERALL"]["FN"] == 602
-    with pytest.raises(FileNotFoundError, match="MOTChallenge"):
-        cli.main(["track", "eval", "--data", str(tmp_path / "results")])
-
-
-def test_cli_runs_the_detector_and_siamrpn_on_a_motchallenge_folder(tmp_path, capsys):
-    """The full-scale path: checkpoints from the Trainer, images from a MOTChallenge folder."""
-    SynthRoad(seed=2, size=(64, 192)).export_mot(tmp_path / "mot", 4, name="Synth-01")
-    frames = SynthRoad(seed=2, size=(64, 192)).sequence(4)
-    pairs = task.SiamPairDataset([frames], SiamRPNConfig(**SMALL), num_pairs=2, min_size=4)
-    config = dataclasses.replace(task.THESIS_TRAIN, max_steps=1, batch_size=2, progress=False,
-                                 checkpoint_dir=str(tmp_path / "siam"))
-    task.train_siamrpn(pairs, config, **SMALL)
-    from thesislib.data.detection import DetectionDataset
-    from thesislib.tasks.detection import train_detector
-    SynthRoad(seed=3, size=(64, 192)).export_kitti(tmp_path / "kitti", 2)
-    train_detector("yolov5n", DetectionDataset(tmp_path / "kitti", (64, 192)),
-                   dataclasses.replace(config, checkpoint_dir=str(tmp_path / "det")), width=0.125)
-    siam_ckpt, det_ckpt = (sorted((tmp_path / d).glob("ckpt-*.pt"))[-1] for d in ("siam", "det"))
-    out = tmp_path / "out"
-    assert cli.main(["track", "run", "--data", str(tmp_path / "mot"), "--from-gt", "0", "0", "0",
-                     "--siamrpn", str(siam_ckpt), "--out", str(out / "siam")]) == 0
-    assert cli.main(["track", "run", "--data", str(tmp_path / "mot"), "--detector", str(det_ckpt),
-                     "--size", "64", "192", "--score-threshold", "0.0", "--out", str(out / "det")]) == 0
-    capsys.readouterr()
-    assert cli.main(["track", "eval", "--data", str(tmp_path / "mot"), "--results", str(out / "siam")]) == 0
-    import json
-    table = json.loads(capsys.readouterr().out)
-    assert table["Synth-01"]["FN"] == 0 and table["Synth-01"]["MOTA"] > 0.9  # clean detections, min height 25 px
-    assert mot.read_mot(out / "det" / "Synth-01.txt").shape[1] == 10
 
 
 def test_tracking_study_reports_each_detector_and_resumes(tmp_path, monkeypatch):
     from thesislib.tasks import tracking_study
 
-    cfg = tracking_study.StudyConfig(steps=2, warmup_steps=0, detectors=("yolov5n-cbam-tr",), train_frames=8,
+    cfg = tracking_study.TrackingStudy(steps=2, warmup_fraction=0, detectors=("yolov5n-cbam-tr",), train_frames=8,
                                      val_frames=2, train_drives=1, test_drives=1, drive_frames=12, conf_grid=(0.3,),
                                      siam=(("width", 0.0625), ("template_size", 111), ("search_size", 175)),
                                      siam_steps=2, siam_batch=2)
@@ -314,15 +247,46 @@ def test_tracking_study_reports_each_detector_and_resumes(tmp_path, monkeypatch)
     assert set(run["rows"]) == {"association only", "SiamRPN + Hungarian", "association only, centre-distance",
                                 "SiamRPN + Hungarian, centre-distance"}
     assert all(row["num_objects"] > 0 and row["MOTA"] <= 1 and "MOTP_eq338" in row for row in run["rows"].values())
-    assert set(report["siamrpn_ope"]) == {"siamrpn", "first box kept"}
-    losses = report["siamrpn_pair_loss"]
+    assert run["code"] and study.load(out, study="tracking")["runs"] == report["runs"]
+    assert set(report["common"]["siamrpn_ope"]) == {"siamrpn", "first box kept"}
+    losses = report["common"]["siamrpn_pair_loss"]
     assert set(losses) == {"trained", "at initialisation", "uninformed", "pairs"}
     assert losses["uninformed"]["cls"] == pytest.approx(np.log(2), abs=1e-6)
     with pytest.raises(ValueError, match="costs"):
-        tracking_study.run_study(dataclasses.replace(cfg, costs=("manhattan",)), None)
+        dataclasses.replace(cfg, costs=("manhattan",))
 
     def no_training(*args, **kwargs):
         raise AssertionError("a finished detector was trained again")
 
     monkeypatch.setattr(tracking_study.detection_task, "train_detector", no_training)
     assert tracking_study.run_study(cfg, out)["runs"] == json.loads(out.read_text())["runs"]
+
+
+def test_tracking_study_trains_as_before():
+    """The budget's engine configs equal the ones the study wrote by hand before ``study.Budget``
+    (results/tracking_study.json's runs): field by field, warm-up, log interval and betas included."""
+    from thesislib.engine import TrainConfig
+    from thesislib.tasks import tracking_study
+
+    cfg = tracking_study.TrackingStudy()
+    detector = TrainConfig(max_steps=2000, batch_size=8, optimizer="adam", lr=3e-3, lr_schedule="cosine",
+                           warmup_steps=200, final_lr_ratio=0.05, betas=(0.937, 0.999), seed=0, progress=False,
+                           log_every=200)
+    assert cfg.train_config(0) == detector
+    siamrpn = dataclasses.replace(task.THESIS_TRAIN, max_steps=600, batch_size=16, lr=3e-3, lr_schedule="cosine",
+                                  warmup_steps=60, final_lr_ratio=0.05, seed=0, progress=False, log_every=60)
+    assert cfg.siam_train_config() == siamrpn
+    assert (cfg.size, cfg.train_frames, cfg.val_frames, cfg.siam_steps, cfg.siam_batch) == ((128, 416), 256, 32, 600, 16)
+
+
+def test_drives_and_evaluation_filter_are_the_pages():
+    """``synthroad_drives`` and ``drive_truth`` are notebook 03's seeds and filter, written once."""
+    train, test = synthroad_drives((64, 192), 1, 2, 5, seed=3)
+    assert [len(d) for d in train + test] == [5, 5, 5]
+    again = SynthRoad(seed=3 + 100 + 1, size=(64, 192)).sequence(5)
+    np.testing.assert_array_equal(test[1][4].image, again[4].image)
+    assert evaluated_vehicles(128) == dict(min_height=0.067 * 128, max_occlusion=0.5, max_truncation=0.3)
+    (gt, ignored), = drive_truth(test[:1], 64)
+    ref = mot.frames_to_mot(test[0], min_height=0.067 * 64, max_occlusion=0.5, max_truncation=0.3)
+    np.testing.assert_array_equal(gt, ref[0])
+    np.testing.assert_array_equal(ignored, ref[1])

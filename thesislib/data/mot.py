@@ -9,7 +9,10 @@ are accepted and the missing trailing columns are filled with -1, as the MOTChal
 convention does for unused fields. MOT16+ ground truth has 9 columns whose last three are
 ``conf, class, visibility``: they are read into the ``CONF, X3D, Y3D`` positions, so
 ``rows[:, X3D]`` is then the class and ``rows[:, Y3D]`` the visibility.
-The tracking chapter (thesis §4.2.3) scores trackers on these files with CLEAR-MOT.
+The tracking chapter (thesis §4.2.3) scores trackers on these files with CLEAR-MOT; the
+conversions into these rows live here too: KITTI tracking labels (:func:`kitti_tracking_to_mot`,
+and :func:`kitti_to_mot` with KITTI's split into evaluated and ignored boxes) and SynthRoad
+drives (:func:`frames_to_mot`).
 """
 from __future__ import annotations
 
@@ -82,6 +85,19 @@ def write_mot(path: str | os.PathLike, rows: np.ndarray) -> Path:
     return path
 
 
+def _sorted(rows: np.ndarray) -> np.ndarray:
+    return rows[np.lexsort((rows[:, ID], rows[:, FRAME]))]
+
+
+def _kitti_rows(objects, frame_offset: int = 1) -> np.ndarray:
+    """``[N, 10]`` MOTChallenge rows of KITTI objects, in their order (``conf``: the score, 1
+    for ground truth)."""
+    rows = [[obj.frame + frame_offset, obj.track_id, obj.bbox[0], obj.bbox[1],
+             obj.bbox[2] - obj.bbox[0], obj.bbox[3] - obj.bbox[1],
+             1.0 if obj.score is None else obj.score, -1.0, -1.0, -1.0] for obj in objects]
+    return np.array(rows, dtype=np.float64).reshape(-1, 10)
+
+
 def kitti_tracking_to_mot(objects, types: tuple[str, ...] | None = ("Car", "Van"),
                           frame_offset: int = 1) -> np.ndarray:
     """Convert KITTI tracking objects to MOTChallenge rows.
@@ -98,13 +114,46 @@ def kitti_tracking_to_mot(objects, types: tuple[str, ...] | None = ("Car", "Van"
         ``[N, 10]`` float64 sorted by frame and id: ``x, y, w, h`` from the bbox,
         ``conf`` the object's score (1 for ground truth), 3-D columns -1.
     """
-    rows = [[obj.frame + frame_offset, obj.track_id, obj.bbox[0], obj.bbox[1],
-             obj.bbox[2] - obj.bbox[0], obj.bbox[3] - obj.bbox[1],
-             1.0 if obj.score is None else obj.score, -1.0, -1.0, -1.0]
-            for obj in objects
-            if obj.type != "DontCare" and (types is None or obj.type in types)]
-    array = np.array(rows, dtype=np.float64).reshape(-1, 10)
-    return array[np.lexsort((array[:, ID], array[:, FRAME]))]
+    return _sorted(_kitti_rows([obj for obj in objects
+                                if obj.type != "DontCare" and (types is None or obj.type in types)], frame_offset))
+
+
+def kitti_to_mot(objects, min_height: float = 25.0, types: tuple[str, ...] = ("Car", "Van"),
+                 max_occlusion: int = 2, max_truncation: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """KITTI tracking labels as ``(gt, ignored)`` MOTChallenge rows ``frame (1-based), id, x,
+    y, w, h`` (the evaluation's split of :func:`kitti_tracking_to_mot`'s rows).
+
+    As KITTI's devkit: cars and vans at least ``min_height`` pixels tall (25, "moderate"),
+    with occlusion and truncation levels at most these, are evaluated (``gt``, sorted by
+    frame and id); the smaller, hidden or truncated ones and ``DontCare`` regions are
+    ignored (in the labels' order): a tracker is neither rewarded nor punished for them.
+    """
+    def evaluated(obj) -> bool:
+        return (obj.type in types and obj.bbox[3] - obj.bbox[1] >= min_height and obj.occluded <= max_occlusion
+                and obj.truncated <= max_truncation)
+
+    gt = _sorted(_kitti_rows([obj for obj in objects if evaluated(obj)]))
+    ignored = _kitti_rows([obj for obj in objects if not evaluated(obj) and (obj.type in types or obj.type == "DontCare")])
+    return gt[:, :6], ignored[:, :6]
+
+
+def frames_to_mot(frames, min_height: float = 0.0, max_occlusion: float = 1.0,
+                  max_truncation: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Ground truth of a drive (a list of ``Frame``, ``SynthRoad.sequence``) as ``(gt,
+    ignored)`` MOTChallenge rows ``frame (1-based), id, x, y, w, h``.
+
+    ``gt`` holds the vehicles evaluated (at least ``min_height`` pixels tall, occlusion and
+    truncation at most these fractions), ``ignored`` the others, which the evaluation
+    (``tasks.tracking.evaluate_tracking``) neither counts as misses nor lets count as false
+    positives.
+    """
+    rows, ignored = [], []
+    for t, frame in enumerate(frames, start=1):
+        for track_id, box, occ, trunc in zip(frame.track_ids, frame.boxes, frame.occlusion, frame.truncation):
+            row = [t, int(track_id), box[0], box[1], box[2] - box[0], box[3] - box[1]]
+            keep = row[5] >= min_height and occ <= max_occlusion and trunc <= max_truncation
+            (rows if keep else ignored).append(row)
+    return np.array(rows, dtype=np.float64).reshape(-1, 6), np.array(ignored, dtype=np.float64).reshape(-1, 6)
 
 
 def write_seqinfo(path: str | os.PathLike, name: str, seq_length: int, width: int,

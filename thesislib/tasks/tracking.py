@@ -1,21 +1,21 @@
-"""Multi-vehicle tracking glue (thesis §3.1.3, §4.2.3): SiamRPN training pairs, detectors,
-MOTChallenge tables, and evaluation.
+"""Multi-vehicle tracking glue (thesis §3.1.3, §4.2.3): SiamRPN training, detectors,
+tracking runs, and evaluation.
 
-The notebook, the CLI (``python -m thesislib track ...``) and the benchmark call these
-functions, so a number in the book comes from the same code as a full-scale run.
+The notebook, the CLI (``python -m thesislib track ...``) and the study call these
+functions, so a number in the book comes from the same code as a full-scale run. The data
+(drives, training pairs, KITTI and MOTChallenge sequences, the evaluation filter) is
+``data.tracking``'s and ``data.mot``'s.
 
-* :class:`SiamPairDataset` cuts template/search pairs from SynthRoad drives as pysot does
-  from videos: a template around the target in one frame and a search region around the same
-  place in a frame a few steps later, shifted and scaled at random; :func:`train_siamrpn`
-  trains :class:`~thesislib.models.siamrpn.SiamRPN` on them with ``engine.Trainer``, and
-  :func:`pair_loss` scores a network (trained, at its initialisation, or none at all) on
-  held-out pairs.
+* :func:`train_siamrpn` trains :class:`~thesislib.models.siamrpn.SiamRPN` on
+  ``data.tracking.SiamPairDataset`` pairs with ``engine.Trainer``; :func:`pair_loss` scores a
+  network (trained, at its initialisation, or none at all) on held-out pairs and
+  :func:`evaluate_siamrpn` gives both that and its one-pass evaluation.
 * Detectors for :class:`~thesislib.tracking.MultiTracker`: :class:`ModelDetector` (a trained
   YOLOv5) and :class:`ReplayDetector` (precomputed detections, e.g. :func:`noisy_detections`:
   ground truth with drop-outs, jitter and false alarms).
-* :func:`frames_to_mot` turns ground truth into MOTChallenge rows and splits off the boxes
-  that are not evaluated (too small, occluded or truncated, as KITTI's devkit ignores them);
-  :func:`evaluate_tracking` drops the hypotheses that cover only such boxes and calls
+* :func:`evaluate_tracking` takes ``(gt, ignored)`` rows (``data.mot.frames_to_mot``,
+  ``data.mot.kitti_to_mot``: the boxes not evaluated, too small, occluded or truncated, as
+  KITTI's devkit ignores them), drops the hypotheses that cover only such boxes and calls
   :func:`~thesislib.metrics.clear_mot` over one or many sequences.
 """
 from __future__ import annotations
@@ -29,15 +29,17 @@ from torch.utils.data import Dataset
 
 from thesislib import models
 from thesislib.data.detection import letterbox
+from thesislib.data.tracking import SiamPairDataset, track_boxes
 from thesislib.engine import TrainConfig, Trainer
-from thesislib.losses.siamrpn import anchor_targets, siamrpn_loss
-from thesislib.metrics.tracking import box_iou_xywh, clear_mot
+from thesislib.losses.siamrpn import siamrpn_loss
+from thesislib.metrics import ope_curves
+from thesislib.metrics.tracking import clear_mot
+from thesislib.ops.boxes import box_iou_xywh
 from thesislib.tracking import MultiTracker, SiamRPNTracker
-from thesislib.tracking.siamrpn_tracker import context_size, crop_square
 
-__all__ = ["THESIS_TABLE_4_8", "THESIS_TRAIN", "SiamPairDataset", "SiamRPNRun", "train_siamrpn", "siamrpn_loss_fn",
-           "initial_siamrpn", "pair_loss",
-           "ModelDetector", "ReplayDetector", "noisy_detections", "frames_to_mot", "kitti_to_mot",
+__all__ = ["THESIS_TABLE_4_8", "THESIS_TRAIN", "SiamRPNRun", "train_siamrpn", "siamrpn_loss_fn",
+           "initial_siamrpn", "pair_loss", "evaluate_siamrpn",
+           "ModelDetector", "ReplayDetector", "noisy_detections",
            "remove_ignored", "evaluate_tracking", "follow_single", "make_multitracker", "track_drives",
            "above_score", "choose_conf_threshold", "StandStill", "follow_every"]
 
@@ -56,83 +58,6 @@ THESIS_TABLE_4_8 = {
 #: The thesis' tracking training settings (§4.1.3): Adam, lr 1e-4, batch 16 (steps set by the caller).
 #: §4.1.3 says beta1 was "adjusted" without giving a value; Adam's default is kept.
 THESIS_TRAIN = TrainConfig(optimizer="adam", lr=1e-4, batch_size=16)
-
-
-def _track_boxes(frames) -> dict[int, list[tuple[int, np.ndarray]]]:
-    """``track id -> [(frame index, box xyxy), ...]`` over a list of ``Frame``."""
-    tracks: dict[int, list] = {}
-    for t, frame in enumerate(frames):
-        for track_id, box in zip(frame.track_ids, frame.boxes):
-            tracks.setdefault(int(track_id), []).append((t, np.asarray(box, dtype=np.float64)))
-    return tracks
-
-
-class SiamPairDataset(Dataset):
-    """Template/search pairs from drives (Li et al. 2018 §4.1; pysot's augmentation).
-
-    Pair ``i`` is drawn with its own seed ``(seed, i)``: a vehicle, a template frame ``t``
-    and a search frame ``t + d``, ``1 <= d <= max_gap``. The template is the square of
-    ``context_size(w, h)`` around the target at ``t``, resized to 127; the search region is
-    the square 255/127 times larger around the target's position *at t* (where a tracker
-    would look), moved by up to ``shift`` search-crop pixels and scaled by up to ``± scale``,
-    so the target at ``t + d`` sits off-centre as it does while tracking.
-
-    Args:
-        sequences: drives, each a list of ``Frame`` (``SynthRoad.sequence``).
-        config: the model's config (crop sizes, anchors).
-        num_pairs: the dataset's length.
-        max_gap: largest frame gap between template and search.
-        shift, scale: search-crop augmentation (pysot's AlexNet SiamRPN: 64 px, 0.18; smaller
-            here since the gap already moves the target).
-        min_size: targets smaller than this (pixels, either side) are not used.
-
-    Items: ``z [3, Z, Z]`` and ``x [3, X, X]`` (the config's template and search sizes, 127
-    and 255 in the paper) as float 0–255, as the tracker feeds them; ``label [k, S, S]``,
-    ``deltas [4, k, S, S]``, ``weight [k, S, S]``; ``box``, the target in search-crop
-    pixels (x1, y1, x2, y2).
-    """
-
-    def __init__(self, sequences: Sequence[Sequence], config, num_pairs: int = 512, max_gap: int = 3,
-                 shift: float = 16.0, scale: float = 0.1, min_size: float = 8.0, seed: int = 0):
-        self.sequences, self.config = [list(s) for s in sequences], config
-        self.num_pairs, self.max_gap, self.shift, self.scale, self.seed = num_pairs, max_gap, shift, scale, seed
-        self.candidates = []  # (sequence, template frame, search frame, box at t, box at t + d)
-        for s, frames in enumerate(self.sequences):
-            for track in _track_boxes(frames).values():
-                by_frame = {t: b for t, b in track if min(b[2] - b[0], b[3] - b[1]) >= min_size}
-                for t, box in by_frame.items():
-                    self.candidates += [(s, t, t + d, box, by_frame[t + d]) for d in range(1, max_gap + 1)
-                                        if t + d in by_frame]
-        if not self.candidates:
-            raise ValueError(f"no vehicle of at least {min_size} px appears in two frames {max_gap} apart")
-
-    def __len__(self) -> int:
-        return self.num_pairs
-
-    def __getitem__(self, i: int) -> dict:
-        rng = np.random.default_rng(np.random.SeedSequence((self.seed, int(i))))
-        s, t, u, box_t, box_u = self.candidates[rng.integers(len(self.candidates))]
-        cfg = self.config
-        template_image, search_image = self.sequences[s][t].image, self.sequences[s][u].image
-        fill = template_image.reshape(-1, 3).mean(axis=0)
-        w, h = box_t[2] - box_t[0], box_t[3] - box_t[1]
-        center = np.array([box_t[0] + w / 2, box_t[1] + h / 2])
-        side = context_size(w, h)
-        # boxes are in corner coordinates, crops take pixel centres: -0.5, as the tracker crops
-        z = crop_square(template_image, center - 0.5, side, cfg.template_size, fill)
-        search_side = side * cfg.search_size / cfg.template_size * (1 + rng.uniform(-self.scale, self.scale))
-        scale = cfg.search_size / search_side
-        search_center = center + rng.uniform(-self.shift, self.shift, 2) / scale
-        x = crop_square(search_image, search_center - 0.5, search_side, cfg.search_size, fill)
-        # the target at t + d relative to the crop's middle pixel, where the anchors' centre is;
-        # the tracker inverts exactly this map (centre + offset / scale)
-        middle = (cfg.search_size - 1) / 2
-        target = np.r_[(box_u[:2] - search_center) * scale + middle, (box_u[2:] - search_center) * scale + middle]
-        targets = anchor_targets(target, cfg, rng)
-        return dict(z=torch.from_numpy(z.transpose(2, 0, 1).astype(np.float32)),  # [3, Z, Z]
-                    x=torch.from_numpy(x.transpose(2, 0, 1).astype(np.float32)),  # [3, X, X]
-                    label=torch.from_numpy(targets.label), deltas=torch.from_numpy(targets.deltas),
-                    weight=torch.from_numpy(targets.weight), box=torch.from_numpy(target.astype(np.float32)))
 
 
 def siamrpn_loss_fn(model, batch):
@@ -173,7 +98,8 @@ def train_siamrpn(train_set: Dataset, config: TrainConfig, name: str = "siamrpn-
     model = _seeded_siamrpn(config.seed, name, **model_overrides)  # initial_siamrpn's weights
     if train_set.config != model.config:
         raise ValueError(f"pairs were cut for {train_set.config}, the model is {model.config}")
-    trainer = Trainer(model, config, train_set, siamrpn_loss_fn, model_name=name, model_config=model.config)
+    trainer = Trainer(model, config, train_set, siamrpn_loss_fn, model_name=name,
+                      model_config=models.config_dict(model))
     history = trainer.fit()
     return SiamRPNRun(name, model.eval(), history)
 
@@ -282,44 +208,6 @@ def noisy_detections(boxes_per_frame: Sequence[np.ndarray], image_size: tuple[in
     return out
 
 
-def frames_to_mot(frames, min_height: float = 0.0, max_occlusion: float = 1.0,
-                  max_truncation: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Ground truth of a drive as MOTChallenge rows ``frame (1-based), id, x, y, w, h``.
-
-    Returns ``(gt, ignored)``: the vehicles evaluated (at least ``min_height`` pixels tall,
-    occlusion and truncation at most these fractions) and the others, which
-    :func:`evaluate_tracking` neither counts as misses nor lets count as false positives.
-    """
-    rows, ignored = [], []
-    for t, frame in enumerate(frames, start=1):
-        for track_id, box, occ, trunc in zip(frame.track_ids, frame.boxes, frame.occlusion, frame.truncation):
-            row = [t, int(track_id), box[0], box[1], box[2] - box[0], box[3] - box[1]]
-            keep = row[5] >= min_height and occ <= max_occlusion and trunc <= max_truncation
-            (rows if keep else ignored).append(row)
-    return np.array(rows, dtype=np.float64).reshape(-1, 6), np.array(ignored, dtype=np.float64).reshape(-1, 6)
-
-
-def kitti_to_mot(objects, min_height: float = 25.0, types: tuple[str, ...] = ("Car", "Van"),
-                 max_occlusion: int = 2, max_truncation: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """KITTI tracking labels as ``(gt, ignored)`` MOTChallenge rows (1-based frames).
-
-    As KITTI's devkit: cars and vans at least ``min_height`` pixels tall (25, "moderate"),
-    with occlusion and truncation levels at most these, are evaluated; the smaller, hidden or
-    truncated ones and ``DontCare`` regions are ignored.
-    """
-    rows, ignored = [], []
-    for obj in objects:
-        x1, y1, x2, y2 = obj.bbox
-        row = [obj.frame + 1, obj.track_id, x1, y1, x2 - x1, y2 - y1]
-        if obj.type in types and y2 - y1 >= min_height and obj.occluded <= max_occlusion \
-                and obj.truncated <= max_truncation:
-            rows.append(row)
-        elif obj.type in types or obj.type == "DontCare":
-            ignored.append(row)
-    gt = np.array(rows, dtype=np.float64).reshape(-1, 6)
-    return gt[np.lexsort((gt[:, 1], gt[:, 0]))], np.array(ignored, dtype=np.float64).reshape(-1, 6)
-
-
 def remove_ignored(hyp: np.ndarray, gt: np.ndarray, ignored: np.ndarray, iou_threshold: float = 0.5) -> np.ndarray:
     """Drop the hypotheses that overlap an ignored box by at least ``iou_threshold`` and no
     evaluated box by as much (KITTI's devkit does the same with DontCare and small objects)."""
@@ -393,7 +281,7 @@ def choose_conf_threshold(drives, detections, truth, thresholds: Sequence[float]
                           **tracker_kwargs) -> tuple[float, dict[float, float]]:
     """The detector's operating point for tracking: the threshold of ``thresholds`` whose
     detections give the highest MOTA on ``drives`` with their ``truth`` (``(gt, ignored)``
-    per drive, as :func:`frames_to_mot` returns). Choose it on training drives, never on the
+    per drive, as ``data.mot.frames_to_mot`` returns). Choose it on training drives, never on the
     drives that are reported. ``detections`` must have been made at or below
     ``min(thresholds)``. Returns ``(threshold, {threshold: MOTA})``; ties go to the lower one."""
     motas = {}
@@ -406,7 +294,7 @@ def choose_conf_threshold(drives, detections, truth, thresholds: Sequence[float]
 def follow_every(tracker_factory: Callable[[], SiamRPNTracker], drives, truth, min_frames: int = 10
                  ) -> tuple[np.ndarray, np.ndarray, int]:
     """:func:`follow_single` on every vehicle evaluated in at least ``min_frames`` frames of
-    its drive (``truth``: ``(gt, ignored)`` per drive, :func:`frames_to_mot`); returns all
+    its drive (``truth``: ``(gt, ignored)`` per drive, ``data.tracking.drive_truth``); returns all
     predicted and true boxes ``[F, 4]`` (x, y, w, h), for ``metrics.ope_curves``, and the
     number of vehicles followed."""
     predicted, true = [], []
@@ -436,7 +324,7 @@ def follow_single(tracker_factory: Callable[[], SiamRPNTracker], frames, track_i
     """One-pass evaluation of a single-object tracker (Figs. 4.12–4.13): initialise on the
     vehicle's first box, track it through the frames where it is labelled; returns the
     predicted and the true boxes ``[T - 1, 4]`` (x, y, w, h) after the first frame."""
-    track = _track_boxes(frames)[track_id]
+    track = track_boxes(frames)[track_id]
     tracker = tracker_factory()
     first_t, first = track[0]
     tracker.init(frames[first_t].image, np.r_[first[:2], first[2:] - first[:2]])
@@ -445,3 +333,31 @@ def follow_single(tracker_factory: Callable[[], SiamRPNTracker], frames, track_i
         predicted.append(tracker.track(frames[t].image)[0])
         truth.append(np.r_[box[:2], box[2:] - box[:2]])
     return np.array(predicted).reshape(-1, 4), np.array(truth).reshape(-1, 4)
+
+
+def evaluate_siamrpn(model: torch.nn.Module, drives, truth, num_pairs: int = 64, seed: int = 0,
+                     initial: torch.nn.Module | None = None, min_frames: int = 10) -> dict:
+    """A SiamRPN as a single-object tracker on held-out ``drives`` (``truth``: ``(gt, ignored)``
+    per drive, ``data.tracking.drive_truth``): its one-pass evaluation (Figs. 4.12–4.13,
+    :func:`follow_every`, beside the first-box baseline :class:`StandStill`) and its loss
+    (Eq. 3.31, :func:`pair_loss`) on ``num_pairs`` pairs cut from the drives, beside the
+    ``initial`` network (the weights training started from, :func:`initial_siamrpn`, if given)
+    and the uninformed predictor.
+
+    Returns:
+        ``{"ope": {"siamrpn" | "first box kept": {"precision_at_20", "success_auc",
+        "vehicles"}}, "pair_loss": {"trained", ["at initialisation",] "uninformed": {"loss",
+        "cls", "loc"}, "pairs"}}``.
+    """
+    ope = {}
+    for name, factory in [("siamrpn", lambda: SiamRPNTracker(model)), ("first box kept", StandStill)]:
+        predicted, true, vehicles = follow_every(factory, drives, truth, min_frames=min_frames)
+        curves = ope_curves(predicted, true)
+        ope[name] = {"precision_at_20": curves["precision_at_20"], "success_auc": curves["success_auc"],
+                     "vehicles": vehicles}
+    pairs = SiamPairDataset(drives, model.config, num_pairs=num_pairs, seed=seed)
+    losses = {"trained": pair_loss(model, pairs)}
+    if initial is not None:
+        losses["at initialisation"] = pair_loss(initial, pairs)
+    losses.update({"uninformed": pair_loss(None, pairs), "pairs": num_pairs})
+    return {"ope": ope, "pair_loss": losses}

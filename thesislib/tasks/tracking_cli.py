@@ -1,33 +1,42 @@
-"""``python -m thesislib track run|eval|study``: the multi-vehicle tracker at full scale (§3.1.3, §4.2.3).
+"""``python -m thesislib track train|eval|run|study``: the multi-vehicle tracker at full scale (§3.1.3, §4.2.3).
 
-* ``run --data PATH --out DIR``: track every sequence of a KITTI tracking root
-  (``training/{image_02,label_02}/``) or a MOTChallenge folder (``<seq>/{img1,det,gt}/``)
-  and write ``DIR/<seq>.txt`` in MOTChallenge format (1-based frames; KITTI frame ``f`` is
-  written as ``f + 1``). Detections come from ``--detector ckpt-*.pt`` (a ``detect train``
-  checkpoint run on the images), ``--detections DIR`` (``DIR/<seq>.txt`` MOTChallenge rows with
-  the score in column 7; for MOTChallenge folders ``<seq>/det/det.txt`` is the default), or
-  ``--from-gt DROP JITTER FALSE_ALARMS`` (the ground truth with drop-outs, jitter and false
-  alarms, to exercise the association on real trajectories). ``--siamrpn ckpt-*.pt`` adds a
-  SiamRPN tracker per track (it needs the images); without it association alone runs.
-  ``--cost iou|centre-distance`` picks the association cost (``tracking.multi.association_cost``;
-  ``iou`` by default, gated by ``--iou-threshold``; ``centre-distance`` gated by
-  ``--max-distance`` box diagonals).
-* ``eval --data PATH --results DIR``: CLEAR-MOT per sequence and over all of them, as JSON (MOTP
-  as overlap and, ``MOTP_eq338``, as Eq. 3.38's mean centre distance in pixels). KITTI
-  ground truth is filtered as KITTI's devkit does (cars and vans ≥ ``--min-height`` px, occlusion
-  ≤ 2, truncation ≤ 1; the rest and DontCare are ignored); MOTChallenge rows with ``conf`` 0
-  are ignored (MOT16+'s "not evaluated" flag).
+Every verb is driven by one config (``--config run.yaml key=value ...``; ``--help`` lists the
+keys with their defaults); the flags are ``--data``, ``--out`` and ``--checkpoint``.
+
+* ``train --out DIR``: a SiamRPN (:class:`TrackingTrainConfig`) on template/search pairs cut
+  from SynthRoad drives (``data.tracking``), with the thesis' Adam at lr 1e-4, batch 16
+  (§4.1.3); checkpoints in ``DIR``.
+* ``eval --checkpoint ckpt-*.pt``: a SiamRPN rebuilt from its checkpoint (``models.load``) on
+  held-out SynthRoad drives: one-pass precision and success beside the first-box baseline
+  (Figs. 4.12–4.13) and the loss on held-out pairs (Eq. 3.31), as JSON.
+  ``eval --data PATH``: CLEAR-MOT of the tracker outputs in ``results`` (``<seq>.txt``, what
+  ``run`` writes) per sequence and over all of them, as JSON (MOTP as overlap and,
+  ``MOTP_eq338``, as Eq. 3.38's mean centre distance in pixels). KITTI ground truth is
+  filtered as KITTI's devkit does (cars and vans >= ``min_height`` px, occlusion <= 2,
+  truncation <= 1; the rest and DontCare are ignored); MOTChallenge rows with ``conf`` 0 are
+  ignored (MOT16+'s "not evaluated" flag).
+* ``run --data PATH --out DIR [--checkpoint siamrpn.pt]``: track every sequence of a KITTI
+  tracking root (``training/{image_02,label_02}/``) or a MOTChallenge folder
+  (``<seq>/{img1,det,gt}/``) and write ``DIR/<seq>.txt`` in MOTChallenge format (1-based
+  frames; KITTI frame ``f`` is written as ``f + 1``). Detections come from ``detector=ckpt-*.pt``
+  (a ``detect train`` checkpoint run on the images), ``detections=DIR`` (``DIR/<seq>.txt``
+  MOTChallenge rows with the score in column 7; for MOTChallenge folders ``<seq>/det/det.txt``
+  is the default), or ``from_gt=[DROP, JITTER, FALSE_ALARMS]`` (the ground truth with
+  drop-outs, jitter and false alarms, to exercise the association on real trajectories). A
+  SiamRPN ``--checkpoint`` adds a SiamRPN tracker per track (it needs the images); without it
+  association alone runs. ``cost=iou|centre-distance`` picks the association cost
+  (``tracking.multi.association_cost``).
 * ``study --out results/tracking_study.json``: notebook 03's pipeline on SynthRoad with
   detectors and a SiamRPN trained longer, on more held-out drives
-  (``thesislib.tasks.tracking_study``); ``--steps``, ``--siam-steps`` and ``--test-drives``
-  shrink it.
+  (``thesislib.tasks.tracking_study``); e.g. ``steps=200 siam_steps=60 test_drives=2`` shrink it.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
-import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,81 +44,197 @@ import torch
 
 from thesislib import models, utils
 from thesislib.checkpoint import load_checkpoint
+from thesislib.config import ConfigError, Verb, check_choice
 from thesislib.data import mot
 from thesislib.data.image_io import read_image
-from thesislib.data.kitti_labels import read_tracking_labels
+from thesislib.data.tracking import SiamPairDataset, drive_truth, find_sequences, ground_truth, synthroad_drives
+from thesislib.engine import TrainConfig
+from thesislib.models.siamrpn import SiamRPN
 from thesislib.tasks import tracking as task
 from thesislib.tasks import tracking_study
 from thesislib.tracking.multi import COSTS
 
+__all__ = ["VERBS", "TrackingEvalConfig", "TrackingRunConfig", "TrackingTrainConfig"]
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=("run", "eval", "study"))
-    parser.add_argument("--data", type=Path, default=None, help="run, eval: KITTI tracking root or MOTChallenge folder")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="run: results folder (runs/track); study: JSON (results/tracking_study.json)")
-    parser.add_argument("--results", type=Path, default=None, help="eval: results folder (default: --out)")
-    parser.add_argument("--sequences", nargs="+", default=None, help="names to use (default: all found)")
-    parser.add_argument("--detector", type=Path, default=None, help="run: a detect-train checkpoint")
-    parser.add_argument("--size", type=int, nargs=2, default=[384, 1248], metavar=("H", "W"),
-                        help="run: detector input (multiples of 32)")
-    parser.add_argument("--detections", type=Path, default=None, help="run: folder of <seq>.txt detections")
-    parser.add_argument("--from-gt", type=float, nargs=3, default=None, metavar=("DROP", "JITTER", "FALSE_ALARMS"),
-                        help="run: detections from the ground truth with this noise")
-    parser.add_argument("--siamrpn", type=Path, default=None, help="run: a SiamRPN checkpoint")
-    parser.add_argument("--cost", choices=COSTS, default="iou",
-                        help="run: association cost (1 - IoU or centre distance)")
-    parser.add_argument("--iou-threshold", type=float, default=0.3, help="run: association gate of the iou cost")
-    parser.add_argument("--max-distance", type=float, default=0.5,
-                        help="run: association gate of the centre-distance cost, in box diagonals")
-    parser.add_argument("--max-age", type=int, default=3)
-    parser.add_argument("--min-hits", type=int, default=1)
-    parser.add_argument("--score-threshold", type=float, default=0.3)
-    parser.add_argument("--min-height", type=float, default=25.0, help="eval: KITTI's moderate height, px")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--steps", type=int, default=None, help="study: detector steps (2000)")
-    parser.add_argument("--siam-steps", type=int, default=None, help="study: SiamRPN steps (600)")
-    parser.add_argument("--test-drives", type=int, default=None, help="study: held-out drives (10)")
+_TABLE_KEYS = ("MOTA", "MOTP", "MOTP_eq338", "IDF1", "MT", "PT", "ML", "FP", "FN", "IDSW", "FM", "num_objects")
 
 
-def _is_kitti(root: Path) -> bool:
-    return (root / "training" / "label_02").is_dir() or (root / "training" / "image_02").is_dir()
+def single_object_trackers() -> list[str]:
+    """The tracking models ``train`` trains: the chapter's models that are not its detectors."""
+    detectors = set(models.available(task="detection"))
+    return [name for name in models.available(task="tracking") if name not in detectors]
 
 
-def find_sequences(root: Path) -> dict[str, dict]:
-    """``name -> {"gt": path or None, "det": path or None, "images": sorted image paths, "kitti": bool}``."""
-    if not root.is_dir():
-        raise FileNotFoundError(f"{root} is not a folder: pass a KITTI tracking root (training/label_02/, "
-                                f"training/image_02/<seq>/) or a MOTChallenge folder (<seq>/gt/gt.txt, <seq>/img1/)")
-    if _is_kitti(root):
-        labels, images = root / "training" / "label_02", root / "training" / "image_02"
-        names = sorted({p.stem for p in labels.glob("*.txt")} | {p.name for p in images.glob("*") if p.is_dir()})
-        return {n: {"gt": labels / f"{n}.txt" if (labels / f"{n}.txt").exists() else None, "det": None,
-                    "images": sorted((images / n).glob("*.png")), "kitti": True} for n in names}
-    found = {}
-    for folder in sorted(p for p in root.iterdir() if p.is_dir()):
-        gt, det = folder / "gt" / "gt.txt", folder / "det" / "det.txt"
-        if gt.exists() or det.exists() or (folder / "img1").is_dir():
-            found[folder.name] = {"gt": gt if gt.exists() else None, "det": det if det.exists() else None,
-                                  "images": sorted((folder / "img1").glob("*.[jp][pn]g")), "kitti": False}
-    if not found:
-        raise FileNotFoundError(f"no sequence under {root}: expected training/label_02/<seq>.txt (KITTI tracking) "
-                                f"or <seq>/gt/gt.txt, <seq>/det/det.txt, <seq>/img1/ (MOTChallenge)")
-    return found
+def _thesis_train() -> TrainConfig:
+    # the thesis' Adam, lr 1e-4, batch 16 (§4.1.3); its step count is not given: notebook 03's FULL one
+    return dataclasses.replace(task.THESIS_TRAIN, max_steps=20000)
 
 
-def ground_truth(info: dict, min_height: float = 25.0) -> tuple[np.ndarray, np.ndarray]:
-    """``(gt, ignored)`` MOTChallenge rows of one sequence (see the module docstring)."""
-    if info["gt"] is None:
-        raise FileNotFoundError("this sequence has no ground truth (label_02/<seq>.txt or gt/gt.txt)")
-    if info["kitti"]:
-        return task.kitti_to_mot(read_tracking_labels(info["gt"]), min_height=min_height)
-    rows = mot.read_mot(info["gt"])
-    flagged = rows[:, mot.CONF] == 0
-    return rows[~flagged, :6], rows[flagged, :6]
+@dataclass(frozen=True)
+class TrackingTrainConfig:
+    """``track train``: a SiamRPN on pairs from SynthRoad drives (``data.tracking``).
+
+    Attributes:
+        model: a single-object tracker (:func:`single_object_trackers`: the SiamRPN).
+        width, template_size, search_size: its size (the paper's by default: 1.0, 127, 255).
+        size: ``(H, W)`` of the drives' frames.
+        drives, drive_frames: training drives (``data.tracking.synthroad_drives``, seeded by
+            ``train.seed``) and their length; ``train.max_steps * train.batch_size`` pairs are cut.
+        train: the engine's settings (the thesis': Adam, lr 1e-4, batch 16).
+    """
+
+    model: str = "siamrpn-alexnet"
+    width: float = 1.0
+    template_size: int = 127
+    search_size: int = 255
+    size: tuple[int, int] = (384, 1248)
+    drives: int = 40
+    drive_frames: int = 100
+    train: TrainConfig = field(default_factory=_thesis_train)
+
+    def __post_init__(self) -> None:
+        check_choice("model", self.model, single_object_trackers(), "a single-object tracker")
+
+    @property
+    def model_overrides(self) -> dict:
+        return dict(width=self.width, template_size=self.template_size, search_size=self.search_size)
 
 
-def _frame_numbers(info: dict, gt: np.ndarray | None) -> int:
+@dataclass(frozen=True)
+class TrackingEvalConfig:
+    """``track eval``: with ``--data``, tracker outputs scored against the folder's ground
+    truth; with ``--checkpoint``, a SiamRPN on held-out SynthRoad drives.
+
+    Attributes:
+        results: the folder of ``<seq>.txt`` tracker outputs (``run --out``).
+        sequences: the sequences to score (default: every one with a results file).
+        min_height: KITTI's "moderate" height, px (KITTI folders).
+        size, test_drives, drive_frames, seed: the held-out drives (``--checkpoint``;
+            ``data.tracking.synthroad_drives``).
+        pairs: held-out pairs the SiamRPN's loss is measured on.
+    """
+
+    results: str = "runs/track"
+    sequences: tuple[str, ...] | None = None
+    min_height: float = 25.0
+    size: tuple[int, int] = (384, 1248)
+    test_drives: int = 10
+    drive_frames: int = 40
+    seed: int = 0
+    pairs: int = 64
+
+
+@dataclass(frozen=True)
+class TrackingRunConfig:
+    """``track run``: the multi-vehicle tracker over every sequence of ``--data``.
+
+    Attributes:
+        detector: a ``detect train`` checkpoint run on the images, or
+        detections: a folder of ``<seq>.txt`` MOTChallenge detections, or
+        from_gt: ``[drop, jitter, false_alarms]``: the ground truth with this noise
+            (``tasks.tracking.noisy_detections``); one of the three (MOTChallenge folders
+            default to their ``det/det.txt``).
+        size: ``(H, W)`` detector input (multiples of 32).
+        cost, iou_threshold, max_distance: the association cost (``tracking.multi.COSTS``)
+            and its gate (IoU for ``iou``, box diagonals for ``centre-distance``).
+        max_age, min_hits, score_threshold: ``tracking.MultiTracker``'s.
+        seed: the noise of ``from_gt`` (sequence ``k`` draws with ``seed + k``).
+        sequences: the sequences to track (default: all found).
+    """
+
+    detector: str | None = None
+    detections: str | None = None
+    from_gt: tuple[float, float, float] | None = None
+    size: tuple[int, int] = (384, 1248)
+    cost: str = "iou"
+    iou_threshold: float = 0.3
+    max_distance: float = 0.5
+    max_age: int = 3
+    min_hits: int = 1
+    score_threshold: float = 0.3
+    seed: int = 0
+    sequences: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        check_choice("cost", self.cost, COSTS, "an association cost")
+
+
+# ----------------------------------------------------------------------------- train
+
+def _train_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("runs/track-siamrpn"), help="checkpoint folder")
+
+
+def _train(cfg: TrackingTrainConfig, args: argparse.Namespace) -> int:
+    train = dataclasses.replace(cfg.train, checkpoint_dir=str(args.out))
+    drives, _ = synthroad_drives(cfg.size, cfg.drives, 0, cfg.drive_frames, seed=train.seed)
+    config = models.create(cfg.model, **cfg.model_overrides).config
+    pairs = SiamPairDataset(drives, config, num_pairs=train.max_steps * train.batch_size, seed=train.seed)
+    run = task.train_siamrpn(pairs, train, cfg.model, **cfg.model_overrides)
+    print(f"trained {cfg.model} for {train.max_steps} steps on {len(pairs.candidates)} candidates; "
+          f"last loss {run.history[-1]['loss']:.3f}; checkpoints in {args.out}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- eval
+
+def _eval_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", type=Path, default=None, help="a KITTI tracking root or a MOTChallenge folder")
+    parser.add_argument("--checkpoint", type=Path, default=None, help="a SiamRPN checkpoint (track train)")
+
+
+def _siamrpn(path: Path) -> SiamRPN:
+    model = models.load(path, task="tracking")
+    if not isinstance(model, SiamRPN):
+        raise ConfigError(f"checkpoint {path} holds {type(model).__name__}, not a SiamRPN")
+    return model
+
+
+def _eval_checkpoint(cfg: TrackingEvalConfig, path: Path) -> int:
+    model = _siamrpn(path)
+    state = load_checkpoint(path)  # the weights training started from are its seed's (train_siamrpn)
+    initial = task.initial_siamrpn(state["train_config"].get("seed", 0), state["model_name"], **models.config_dict(model))
+    _, drives = synthroad_drives(cfg.size, 0, cfg.test_drives, cfg.drive_frames, seed=cfg.seed)
+    report = task.evaluate_siamrpn(model, drives, drive_truth(drives, cfg.size[0]), num_pairs=cfg.pairs,
+                                   seed=cfg.seed, initial=initial)
+    print(json.dumps(report, indent=1))
+    return 0
+
+
+def _eval(cfg: TrackingEvalConfig, args: argparse.Namespace) -> int:
+    if (args.data is None) == (args.checkpoint is None):
+        raise ConfigError("track eval takes --data PATH (score the tracker outputs in results=...) "
+                          "or --checkpoint ckpt-*.pt (a SiamRPN on held-out SynthRoad drives)")
+    if args.checkpoint is not None:
+        return _eval_checkpoint(cfg, args.checkpoint)
+    results = Path(cfg.results)
+    sequences = find_sequences(args.data)
+    names = list(cfg.sequences or [n for n in sequences if (results / f"{n}.txt").exists()])
+    if not names:
+        raise FileNotFoundError(f"no results <seq>.txt in {results} for the sequences of {args.data}")
+    gts, hyps, ignored, report = [], [], [], {}
+    for name in names:
+        gt, skip = ground_truth(sequences[name], cfg.min_height)
+        hyp = mot.read_mot(results / f"{name}.txt")[:, :6]
+        gts.append(gt), hyps.append(hyp), ignored.append(skip)
+        report[name] = task.evaluate_tracking([gt], [hyp], [skip])
+    report["OVERALL"] = task.evaluate_tracking(gts, hyps, ignored)
+    table = {n: {k: (None if isinstance(r[k], float) and math.isnan(r[k]) else r[k]) for k in _TABLE_KEYS}
+             for n, r in report.items()}
+    print(json.dumps(table, indent=1))
+    return 0
+
+
+# ----------------------------------------------------------------------------- run
+
+def _run_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", type=Path, required=True, help="a KITTI tracking root or a MOTChallenge folder")
+    parser.add_argument("--out", type=Path, default=Path("runs/track"), help="results folder (<seq>.txt)")
+    parser.add_argument("--checkpoint", type=Path, default=None,
+                        help="a SiamRPN checkpoint (track train): one SiamRPN tracker per track")
+
+
+def _frame_count(info: dict, gt: np.ndarray | None) -> int:
     """Frames of a sequence: as many as its images or its last labelled frame, whichever is more
     (the bundled KITTI samples hold a few images of fully labelled sequences)."""
     n = max(len(info["images"]), int(gt[:, 0].max()) if gt is not None and len(gt) else 0)
@@ -118,52 +243,42 @@ def _frame_numbers(info: dict, gt: np.ndarray | None) -> int:
     return n
 
 
-def _detections(args, name: str, info: dict, n_frames: int, rng_seed: int):
+def _detections(cfg: TrackingRunConfig, name: str, info: dict, n_frames: int, rng_seed: int):
     """Per-frame (boxes xyxy, scores) from a detections file or the noisy ground truth."""
-    if args.from_gt is not None:
+    if cfg.from_gt is not None:
         gt, _ = ground_truth(info, min_height=0)
         boxes = [np.c_[gt[gt[:, 0] == t, 2:4], gt[gt[:, 0] == t, 2:4] + gt[gt[:, 0] == t, 4:6]]
                  for t in range(1, n_frames + 1)]
         size = read_image(info["images"][0]).shape[:2] if info["images"] else (375, 1242)
-        drop, jitter, false_alarms = args.from_gt
+        drop, jitter, false_alarms = cfg.from_gt
         return task.noisy_detections(boxes, size, seed=rng_seed, drop=drop, jitter=jitter, false_alarms=false_alarms)
-    path = args.detections / f"{name}.txt" if args.detections is not None else info["det"]
+    path = Path(cfg.detections) / f"{name}.txt" if cfg.detections is not None else info["det"]
     if path is None or not Path(path).exists():
-        raise FileNotFoundError(f"{name}: no detections: pass --detector, --detections DIR (with {name}.txt) "
-                                f"or --from-gt DROP JITTER FALSE_ALARMS")
+        raise FileNotFoundError(f"{name}: no detections: give detector=ckpt-*.pt, detections=DIR (with {name}.txt) "
+                                f"or from_gt=[DROP, JITTER, FALSE_ALARMS]")
     rows = mot.read_mot(path)
     return [(np.c_[r[:, 2:4], r[:, 2:4] + r[:, 4:6]], r[:, mot.CONF]) for r in (rows[rows[:, 0] == t]
             for t in range(1, n_frames + 1))]
 
 
-def _load(path: Path, default_name: str):
-    state = load_checkpoint(path)
-    name = state.get("model_name") or default_name
-    config = state.get("model_config") or {}
-    keys = ("num_classes", "depth", "width") if name.startswith("yolo") else ("width", "template_size", "search_size")
-    model = models.create(name, **{k: v for k, v in config.items() if k in keys})
-    load_checkpoint(path, model, model_name=name)
-    return model.eval()
-
-
-def _run(args: argparse.Namespace) -> int:
+def _run(cfg: TrackingRunConfig, args: argparse.Namespace) -> int:
     sequences = find_sequences(args.data)
-    names = args.sequences or list(sequences)
-    detector_model = _load(args.detector, "yolov5s-cbam-tr") if args.detector else None
-    siamrpn = _load(args.siamrpn, "siamrpn-alexnet") if args.siamrpn else None
+    names = list(cfg.sequences or sequences)
+    detector_model = models.load(cfg.detector, task="detection") if cfg.detector else None
+    siamrpn = _siamrpn(args.checkpoint) if args.checkpoint else None
     for k, name in enumerate(names):
         info = sequences[name]
-        n_frames = _frame_numbers(info, ground_truth(info, 0)[0] if info["gt"] else None)
+        n_frames = _frame_count(info, ground_truth(info, 0)[0] if info["gt"] else None)
         needs_images = detector_model is not None or siamrpn is not None
         if needs_images and len(info["images"]) != n_frames:
-            raise FileNotFoundError(f"{name}: --detector and --siamrpn need every image of the sequence")
+            raise FileNotFoundError(f"{name}: a detector and a SiamRPN need every image of the sequence")
         if detector_model is not None:
-            detector = task.ModelDetector(detector_model, tuple(args.size), conf_threshold=args.score_threshold)
+            detector = task.ModelDetector(detector_model, cfg.size, conf_threshold=cfg.score_threshold)
         else:
-            detector = task.ReplayDetector(_detections(args, name, info, n_frames, args.seed + k))
-        tracker = task.make_multitracker(detector, siamrpn, iou_threshold=args.iou_threshold, max_age=args.max_age,
-                                         min_hits=args.min_hits, score_threshold=args.score_threshold,
-                                         cost=args.cost, max_distance=args.max_distance)
+            detector = task.ReplayDetector(_detections(cfg, name, info, n_frames, cfg.seed + k))
+        tracker = task.make_multitracker(detector, siamrpn, iou_threshold=cfg.iou_threshold, max_age=cfg.max_age,
+                                         min_hits=cfg.min_hits, score_threshold=cfg.score_threshold,
+                                         cost=cfg.cost, max_distance=cfg.max_distance)
         images = (read_image(p) for p in info["images"]) if needs_images else [None] * n_frames
         with torch.inference_mode():
             rows = tracker.run(images)
@@ -172,48 +287,29 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _eval(args: argparse.Namespace) -> int:
-    results = args.results or args.out
-    sequences = find_sequences(args.data)
-    names = args.sequences or [n for n in sequences if (results / f"{n}.txt").exists()]
-    if not names:
-        raise FileNotFoundError(f"no results <seq>.txt in {results} for the sequences of {args.data}")
-    gts, hyps, ignored, report = [], [], [], {}
-    for name in names:
-        gt, skip = ground_truth(sequences[name], args.min_height)
-        hyp = mot.read_mot(results / f"{name}.txt")[:, :6]
-        gts.append(gt), hyps.append(hyp), ignored.append(skip)
-        report[name] = task.evaluate_tracking([gt], [hyp], [skip])
-    report["OVERALL"] = task.evaluate_tracking(gts, hyps, ignored)
-    keys = ("MOTA", "MOTP", "MOTP_eq338", "IDF1", "MT", "PT", "ML", "FP", "FN", "IDSW", "FM", "num_objects")
-    table = {n: {k: (None if isinstance(r[k], float) and math.isnan(r[k]) else r[k]) for k in keys}
-             for n, r in report.items()}
-    print(json.dumps(table, indent=1))
-    return 0
+# ----------------------------------------------------------------------------- study
+
+def _study_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("results/tracking_study.json"), help="results file")
 
 
-def _study(args: argparse.Namespace) -> int:
+def _study(cfg: tracking_study.TrackingStudy, args: argparse.Namespace) -> int:
     utils.set_deterministic(True, threads=utils.default_threads())  # OMP_NUM_THREADS, else 2
-    overrides = {k: v for k, v in dict(steps=args.steps, siam_steps=args.siam_steps, test_drives=args.test_drives,
-                                       seed=args.seed).items() if v is not None}
-    if "steps" in overrides:
-        overrides["warmup_steps"] = overrides["steps"] // 10
-    cfg = tracking_study.StudyConfig(**overrides)
-    out = args.out or Path("results/tracking_study.json")
-    command = "python -m thesislib " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["track"] else None
-    report = tracking_study.run_study(cfg, out, progress=True, command=command)
+    report = tracking_study.run_study(cfg, args.out, progress=True)
     for run in report["runs"]:
         for row, r in run["rows"].items():
             print(f"{run['detector']} + {row}: MOTA {r['MOTA']:.3f} (FP {r['FP']}, FN {r['FN']}, IDSW {r['IDSW']})")
-    print(f"wrote {out}")
+    print(f"wrote {args.out}")
     return 0
 
 
-def main(args: argparse.Namespace) -> int:
-    if args.action != "study" and args.data is None:
-        raise SystemExit(f"track {args.action} needs --data PATH")
-    if args.action == "run":
-        args.out = args.out or Path("runs/track")
-    if args.action == "eval":
-        args.results = args.results or args.out or Path("runs/track")
-    return {"run": _run, "eval": _eval, "study": _study}[args.action](args)
+VERBS = [
+    Verb("train", "train a SiamRPN on pairs from SynthRoad drives (the thesis' settings by default)", _train,
+         TrackingTrainConfig, _train_arguments),
+    Verb("eval", "CLEAR-MOT of tracker outputs (--data), or a SiamRPN checkpoint's one-pass evaluation "
+         "(--checkpoint)", _eval, TrackingEvalConfig, _eval_arguments),
+    Verb("run", "track the sequences of a KITTI tracking or MOTChallenge folder", _run, TrackingRunConfig,
+         _run_arguments),
+    Verb("study", "notebook 03's pipeline trained longer (results/tracking_study.json)", _study,
+         tracking_study.TrackingStudy, _study_arguments),
+]

@@ -1,0 +1,139 @@
+"""``python -m thesislib track train|eval|run|study`` (``thesislib.tasks.tracking_cli``): a tiny
+train, eval of its checkpoint with no model keys, run and eval on KITTI and MOTChallenge
+folders, and bad input named (an unknown key, a wrong type, another chapter's model name and
+another chapter's checkpoint: exit status 2 with the key, value or file in the message)."""
+import json
+import shutil
+
+import pytest
+
+from thesislib import cli, models
+from thesislib.data import SynthRoad, mot, sample_path
+from thesislib.checkpoint import save_checkpoint
+from thesislib.engine import TrainConfig
+
+TINY = """\
+width: 0.0625
+template_size: 111
+search_size: 175
+size: [64, 192]
+drives: 1
+drive_frames: 6
+train:
+  max_steps: 2
+  batch_size: 2
+  log_every: 1
+  progress: false
+"""
+
+
+@pytest.fixture(scope="module")
+def siamrpn_checkpoint(tmp_path_factory):
+    """``track train --config tiny.yaml --out DIR``: the newest checkpoint it wrote."""
+    folder = tmp_path_factory.mktemp("track_train")
+    (folder / "tiny.yaml").write_text(TINY)
+    assert cli.main(["track", "train", "--config", str(folder / "tiny.yaml"), "--out", str(folder / "ckpt")]) == 0
+    return sorted((folder / "ckpt").glob("ckpt-*.pt"))[-1]
+
+
+def _exit_message(capsys, argv) -> str:
+    with pytest.raises(SystemExit) as stop:
+        cli.main(argv)
+    assert stop.value.code == 2
+    return capsys.readouterr().err
+
+
+def _kitti_folder(tmp_path):
+    data = tmp_path / "kitti"
+    for folder in ("label_02", "image_02"):
+        (data / "training" / folder).mkdir(parents=True)
+    shutil.copy(sample_path("kitti_tracking", "training", "label_02", "0012.txt"), data / "training" / "label_02")
+    return data
+
+
+def test_train_then_eval_the_checkpoint_with_no_model_keys(siamrpn_checkpoint, capsys):
+    model = models.load(siamrpn_checkpoint, task="tracking")
+    assert model.config.width == 0.0625 and model.config.template_size == 111
+    capsys.readouterr()
+    assert cli.main(["track", "eval", "--checkpoint", str(siamrpn_checkpoint), "size=[64, 192]", "test_drives=1",
+                     "drive_frames=12", "pairs=4"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert set(report["ope"]) == {"siamrpn", "first box kept"}
+    assert set(report["pair_loss"]) == {"trained", "at initialisation", "uninformed", "pairs"}
+
+
+def test_run_and_eval_on_kitti_labels(tmp_path, capsys):
+    data, out = _kitti_folder(tmp_path), tmp_path / "results"
+    assert cli.main(["track", "run", "--data", str(data), "from_gt=[0, 0, 0]", "--out", str(out)]) == 0
+    rows = mot.read_mot(out / "0012.txt")
+    assert rows[:, 0].min() == 1 and rows.shape[1] == 10
+    capsys.readouterr()
+    assert cli.main(["track", "eval", "--data", str(data), f"results={out}"]) == 0
+    table = json.loads(capsys.readouterr().out)
+    assert table["0012"]["MOTA"] > 0.97 and table["0012"]["FN"] == 0 and table["0012"]["FP"] == 0
+    assert table["0012"]["MOTP_eq338"] == pytest.approx(0.0, abs=1e-9)  # detections are the labels
+    assert cli.main(["track", "run", "--data", str(data), "from_gt=[0, 0, 0]", "cost=centre-distance",
+                     "max_distance=0.4", "--out", str(tmp_path / "centre")]) == 0
+    capsys.readouterr()
+    assert cli.main(["track", "eval", "--data", str(data), f"results={tmp_path / 'centre'}"]) == 0
+    assert json.loads(capsys.readouterr().out)["0012"]["MOTA"] > 0.97
+    assert "cost='euclid'" in _exit_message(capsys, ["track", "run", "--data", str(data), "cost=euclid"])
+
+
+def test_eval_reproduces_the_published_tud_values(tmp_path, capsys):
+    results = tmp_path / "results"
+    results.mkdir()
+    for name in ("TUD-Campus", "TUD-Stadtmitte"):
+        (tmp_path / "mot" / name / "gt").mkdir(parents=True)
+        shutil.copy(sample_path("mot_motmetrics", name, "gt.txt"), tmp_path / "mot" / name / "gt" / "gt.txt")
+        shutil.copy(sample_path("mot_motmetrics", name, "test.txt"), results / f"{name}.txt")
+    assert cli.main(["track", "eval", "--data", str(tmp_path / "mot"), f"results={results}"]) == 0
+    table = json.loads(capsys.readouterr().out)
+    assert round(table["TUD-Campus"]["MOTA"], 6) == 0.526462 and table["TUD-Campus"]["IDSW"] == 7
+    assert round(table["OVERALL"]["MOTA"], 6) == 0.555116 and table["OVERALL"]["FN"] == 602
+    with pytest.raises(FileNotFoundError, match="MOTChallenge"):
+        cli.main(["track", "eval", "--data", str(tmp_path / "results")])
+
+
+def test_run_with_a_detector_and_the_trained_siamrpn_on_a_motchallenge_folder(siamrpn_checkpoint, tmp_path, capsys):
+    """The full-scale path: a SiamRPN from ``track train``, a detector from the Trainer, images
+    from a MOTChallenge folder."""
+    SynthRoad(seed=2, size=(64, 192)).export_mot(tmp_path / "mot", 4, name="Synth-01")
+    from thesislib.data.detection import DetectionDataset
+    from thesislib.tasks.detection import train_detector
+    SynthRoad(seed=3, size=(64, 192)).export_kitti(tmp_path / "kitti", 2)
+    train_detector("yolov5n", DetectionDataset(tmp_path / "kitti", (64, 192)),
+                   TrainConfig(max_steps=1, batch_size=2, progress=False, checkpoint_dir=str(tmp_path / "det")),
+                   width=0.125)
+    det_ckpt = sorted((tmp_path / "det").glob("ckpt-*.pt"))[-1]
+    out = tmp_path / "out"
+    assert cli.main(["track", "run", "--data", str(tmp_path / "mot"), "from_gt=[0, 0, 0]",
+                     "--checkpoint", str(siamrpn_checkpoint), "--out", str(out / "siam")]) == 0
+    assert cli.main(["track", "run", "--data", str(tmp_path / "mot"), f"detector={det_ckpt}", "size=[64, 192]",
+                     "score_threshold=0.0", "--out", str(out / "det")]) == 0
+    capsys.readouterr()
+    assert cli.main(["track", "eval", "--data", str(tmp_path / "mot"), f"results={out / 'siam'}"]) == 0
+    table = json.loads(capsys.readouterr().out)
+    assert table["Synth-01"]["FN"] == 0 and table["Synth-01"]["MOTA"] > 0.9  # clean detections, min height 25 px
+    assert mot.read_mot(out / "det" / "Synth-01.txt").shape[1] == 10
+    # a detector is no SiamRPN: named, with its file
+    message = _exit_message(capsys, ["track", "eval", "--checkpoint", str(det_ckpt)])
+    assert str(det_ckpt) in message and "SiamRPN" in message
+
+
+def test_bad_input_is_named(tmp_path, capsys):
+    assert "unknown TrackingTrainConfig key(s) widht" in _exit_message(capsys, ["track", "train", "widht=0.5"])
+    assert "drives=" in _exit_message(capsys, ["track", "train", "drives=many"])
+    assert "train.max_steps=" in _exit_message(capsys, ["track", "train", "train.max_steps=1.5"])
+    message = _exit_message(capsys, ["track", "train", "model=unet"])
+    assert "model='unet'" in message and "siamrpn-alexnet" in message
+    assert "model='yolov5n'" in _exit_message(capsys, ["track", "train", "model=yolov5n"])  # a detector, not a tracker
+    assert "steps=" in _exit_message(capsys, ["track", "study", "steps=[1]"])
+    assert "costs" in _exit_message(capsys, ["track", "study", "costs=[manhattan]"])
+    # another chapter's checkpoint
+    unet = models.create("unet", base_channels=4)
+    seg_ckpt = save_checkpoint(tmp_path / "ckpt-00000000.pt", unet, model_name="unet",
+                               model_config=models.config_dict(unet))
+    message = _exit_message(capsys, ["track", "eval", "--checkpoint", str(seg_ckpt)])
+    assert str(seg_ckpt) in message and "tracking" in message
+    assert "--data PATH" in _exit_message(capsys, ["track", "eval"])

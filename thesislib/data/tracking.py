@@ -1,0 +1,183 @@
+"""Tracking data (thesis §3.1.3, §4.2.3): SynthRoad drives, SiamRPN training pairs, and the
+sequences of KITTI tracking and MOTChallenge folders with their ground truth.
+
+* :func:`synthroad_drives` renders the chapter's training and held-out drives, and
+  :func:`drive_truth` their ground truth under the chapter's one evaluation filter
+  (:func:`evaluated_vehicles`);
+* :class:`SiamPairDataset` cuts template/search pairs from drives as pysot does from videos;
+* :func:`find_sequences` and :func:`ground_truth` read a KITTI tracking root
+  (``training/{image_02,label_02}/``) or a MOTChallenge folder (``<seq>/{img1,det,gt}/``).
+
+The MOTChallenge rows themselves (reading, writing, conversions) are ``data.mot``'s.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from thesislib.data import mot
+from thesislib.data.detection import kitti_moderate
+from thesislib.data.kitti_labels import read_tracking_labels
+from thesislib.data.synthetic import SynthRoad
+from thesislib.losses.siamrpn import anchor_targets
+from thesislib.tracking.siamrpn_tracker import context_size, crop_square
+
+__all__ = ["TEST_DRIVE_SEED", "TRAIN_DRIVE_SEED", "SiamPairDataset", "drive_truth", "evaluated_vehicles",
+           "find_sequences", "ground_truth", "is_kitti", "synthroad_drives", "track_boxes"]
+
+#: Drive seeds are ``seed + TRAIN_DRIVE_SEED + i`` for training and ``seed + TEST_DRIVE_SEED + i``
+#: held out: other roads and traffic than each other and than the detector's frames (``seed``).
+TRAIN_DRIVE_SEED, TEST_DRIVE_SEED = 10, 100
+
+
+def evaluated_vehicles(image_height: float) -> dict:
+    """The chapter's evaluation filter on SynthRoad drives, as :func:`data.mot.frames_to_mot`
+    arguments: KITTI's "moderate" height (``data.detection.kitti_moderate``: 25 of 375 rows),
+    at most half hidden, at most 30 % truncated. The rest is ignored, neither a miss nor a
+    false positive (KITTI's devkit treats its small and hidden objects so)."""
+    return dict(min_height=kitti_moderate(image_height)["min_height"], max_occlusion=0.5, max_truncation=0.3)
+
+
+def drive_truth(drives, image_height: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``(gt, ignored)`` MOTChallenge rows per drive under :func:`evaluated_vehicles`."""
+    return [mot.frames_to_mot(drive, **evaluated_vehicles(image_height)) for drive in drives]
+
+
+def synthroad_drives(size: tuple[int, int], n_train: int, n_test: int, frames: int, seed: int = 0
+                     ) -> tuple[list[list], list[list]]:
+    """The chapter's drives: ``n_train`` training and ``n_test`` held-out SynthRoad drives of
+    ``frames`` frames at 10 Hz (``SynthRoad.sequence``; seeds as :data:`TRAIN_DRIVE_SEED`)."""
+    size = tuple(size)
+    return ([SynthRoad(seed=seed + TRAIN_DRIVE_SEED + s, size=size).sequence(frames) for s in range(n_train)],
+            [SynthRoad(seed=seed + TEST_DRIVE_SEED + s, size=size).sequence(frames) for s in range(n_test)])
+
+
+def track_boxes(frames) -> dict[int, list[tuple[int, np.ndarray]]]:
+    """``track id -> [(frame index, box xyxy), ...]`` over a list of ``Frame``."""
+    tracks: dict[int, list] = {}
+    for t, frame in enumerate(frames):
+        for track_id, box in zip(frame.track_ids, frame.boxes):
+            tracks.setdefault(int(track_id), []).append((t, np.asarray(box, dtype=np.float64)))
+    return tracks
+
+
+class SiamPairDataset(Dataset):
+    """Template/search pairs from drives (Li et al. 2018 §4.1; pysot's augmentation).
+
+    Pair ``i`` is drawn with its own seed ``(seed, i)``: a vehicle, a template frame ``t``
+    and a search frame ``t + d``, ``1 <= d <= max_gap``. The template is the square of
+    ``context_size(w, h)`` around the target at ``t``, resized to 127; the search region is
+    the square 255/127 times larger around the target's position *at t* (where a tracker
+    would look), moved by up to ``shift`` search-crop pixels and scaled by up to ``± scale``,
+    so the target at ``t + d`` sits off-centre as it does while tracking.
+
+    Args:
+        sequences: drives, each a list of ``Frame`` (``SynthRoad.sequence``).
+        config: the model's config (crop sizes, anchors).
+        num_pairs: the dataset's length.
+        max_gap: largest frame gap between template and search.
+        shift, scale: search-crop augmentation (pysot's AlexNet SiamRPN: 64 px, 0.18; smaller
+            here since the gap already moves the target).
+        min_size: targets smaller than this (pixels, either side) are not used.
+
+    Items: ``z [3, Z, Z]`` and ``x [3, X, X]`` (the config's template and search sizes, 127
+    and 255 in the paper) as float 0–255, as the tracker feeds them; ``label [k, S, S]``,
+    ``deltas [4, k, S, S]``, ``weight [k, S, S]``; ``box``, the target in search-crop
+    pixels (x1, y1, x2, y2).
+    """
+
+    def __init__(self, sequences: Sequence[Sequence], config, num_pairs: int = 512, max_gap: int = 3,
+                 shift: float = 16.0, scale: float = 0.1, min_size: float = 8.0, seed: int = 0):
+        self.sequences, self.config = [list(s) for s in sequences], config
+        self.num_pairs, self.max_gap, self.shift, self.scale, self.seed = num_pairs, max_gap, shift, scale, seed
+        self.candidates = []  # (sequence, template frame, search frame, box at t, box at t + d)
+        for s, frames in enumerate(self.sequences):
+            for track in track_boxes(frames).values():
+                by_frame = {t: b for t, b in track if min(b[2] - b[0], b[3] - b[1]) >= min_size}
+                for t, box in by_frame.items():
+                    self.candidates += [(s, t, t + d, box, by_frame[t + d]) for d in range(1, max_gap + 1)
+                                        if t + d in by_frame]
+        if not self.candidates:
+            raise ValueError(f"no vehicle of at least {min_size} px appears in two frames {max_gap} apart")
+
+    def __len__(self) -> int:
+        return self.num_pairs
+
+    def __getitem__(self, i: int) -> dict:
+        rng = np.random.default_rng(np.random.SeedSequence((self.seed, int(i))))
+        s, t, u, box_t, box_u = self.candidates[rng.integers(len(self.candidates))]
+        cfg = self.config
+        template_image, search_image = self.sequences[s][t].image, self.sequences[s][u].image
+        fill = template_image.reshape(-1, 3).mean(axis=0)
+        w, h = box_t[2] - box_t[0], box_t[3] - box_t[1]
+        center = np.array([box_t[0] + w / 2, box_t[1] + h / 2])
+        side = context_size(w, h)
+        # boxes are in corner coordinates, crops take pixel centres: -0.5, as the tracker crops
+        z = crop_square(template_image, center - 0.5, side, cfg.template_size, fill)
+        search_side = side * cfg.search_size / cfg.template_size * (1 + rng.uniform(-self.scale, self.scale))
+        scale = cfg.search_size / search_side
+        search_center = center + rng.uniform(-self.shift, self.shift, 2) / scale
+        x = crop_square(search_image, search_center - 0.5, search_side, cfg.search_size, fill)
+        # the target at t + d relative to the crop's middle pixel, where the anchors' centre is;
+        # the tracker inverts exactly this map (centre + offset / scale)
+        middle = (cfg.search_size - 1) / 2
+        target = np.r_[(box_u[:2] - search_center) * scale + middle, (box_u[2:] - search_center) * scale + middle]
+        targets = anchor_targets(target, cfg, rng)
+        return dict(z=torch.from_numpy(z.transpose(2, 0, 1).astype(np.float32)),  # [3, Z, Z]
+                    x=torch.from_numpy(x.transpose(2, 0, 1).astype(np.float32)),  # [3, X, X]
+                    label=torch.from_numpy(targets.label), deltas=torch.from_numpy(targets.deltas),
+                    weight=torch.from_numpy(targets.weight), box=torch.from_numpy(target.astype(np.float32)))
+
+
+def is_kitti(root: Path) -> bool:
+    """Whether ``root`` is a KITTI tracking root (``training/label_02/`` or ``training/image_02/``)."""
+    return (root / "training" / "label_02").is_dir() or (root / "training" / "image_02").is_dir()
+
+
+def find_sequences(root: Path) -> dict[str, dict]:
+    """The sequences of a KITTI tracking root or a MOTChallenge folder: ``name -> {"gt": path
+    or None, "det": path or None, "images": sorted image paths, "kitti": bool}``.
+
+    Raises:
+        FileNotFoundError: ``root`` is not a folder or holds no sequence (the message names
+            both layouts).
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root} is not a folder: pass a KITTI tracking root (training/label_02/, "
+                                f"training/image_02/<seq>/) or a MOTChallenge folder (<seq>/gt/gt.txt, <seq>/img1/)")
+    if is_kitti(root):
+        labels, images = root / "training" / "label_02", root / "training" / "image_02"
+        names = sorted({p.stem for p in labels.glob("*.txt")} | {p.name for p in images.glob("*") if p.is_dir()})
+        return {n: {"gt": labels / f"{n}.txt" if (labels / f"{n}.txt").exists() else None, "det": None,
+                    "images": sorted((images / n).glob("*.png")), "kitti": True} for n in names}
+    found = {}
+    for folder in sorted(p for p in root.iterdir() if p.is_dir()):
+        gt, det = folder / "gt" / "gt.txt", folder / "det" / "det.txt"
+        if gt.exists() or det.exists() or (folder / "img1").is_dir():
+            found[folder.name] = {"gt": gt if gt.exists() else None, "det": det if det.exists() else None,
+                                  "images": sorted((folder / "img1").glob("*.[jp][pn]g")), "kitti": False}
+    if not found:
+        raise FileNotFoundError(f"no sequence under {root}: expected training/label_02/<seq>.txt (KITTI tracking) "
+                                f"or <seq>/gt/gt.txt, <seq>/det/det.txt, <seq>/img1/ (MOTChallenge)")
+    return found
+
+
+def ground_truth(info: dict, min_height: float = 25.0) -> tuple[np.ndarray, np.ndarray]:
+    """``(gt, ignored)`` MOTChallenge rows of one sequence of :func:`find_sequences`.
+
+    KITTI labels are split as KITTI's devkit does (``data.mot.kitti_to_mot``: cars and vans at
+    least ``min_height`` px, occlusion <= 2, truncation <= 1; the rest and DontCare ignored);
+    MOTChallenge rows with ``conf`` 0 are ignored (MOT16+'s "not evaluated" flag).
+    """
+    if info["gt"] is None:
+        raise FileNotFoundError("this sequence has no ground truth (label_02/<seq>.txt or gt/gt.txt)")
+    if info["kitti"]:
+        return mot.kitti_to_mot(read_tracking_labels(info["gt"]), min_height=min_height)
+    rows = mot.read_mot(info["gt"])
+    flagged = rows[:, mot.CONF] == 0
+    return rows[~flagged, :6], rows[flagged, :6]
