@@ -1,15 +1,16 @@
-"""Detection data (KITTI and YOLO folders, letterbox, difficulty filter, bad labels), the
-task glue, and the ``detect`` command's ablation writing a results file."""
-import json
-
+"""Detection data (KITTI and YOLO folders, letterbox, difficulty filter, bad labels), and the
+``detect study`` writing a resumable results file with today's training settings."""
 import numpy as np
 import pytest
 import torch
 
+from thesislib import study
 from thesislib.cli import main
 from thesislib.data import SynthRoad
 from thesislib.data.detection import DetectionDataset, collate_detection, letterbox
 from thesislib.data.image_io import write_image
+from thesislib.engine import TrainConfig
+from thesislib.tasks.detection_ablation import DetectionStudy, summary_rows
 
 
 @pytest.fixture(scope="module")
@@ -87,17 +88,28 @@ def test_yolo_folder_and_bad_labels(tmp_path):
         DetectionDataset(tmp_path, (64, 70))
 
 
-def test_detect_ablation_command_writes_results(tmp_path):
-    out = tmp_path / "ablation.json"
-    code = main(["detect", "ablation", "--out", str(out), "--variants", "cbam-tr", "--seeds", "0",
-                 "--steps", "1", "--batch-size", "2", "--train-frames", "2", "--val-frames", "2", "--size", "64", "192"])
-    assert code == 0
-    report = json.loads(out.read_text())
-    assert [r["name"] for r in report["runs"]] == ["yolov5n-cbam-tr"]
-    assert report["command"].startswith("python -m thesislib detect ablation") or "run_ablation" in report["command"]
-    assert report["config"]["image_size"] == [64, 192] and report["environment"]["torch"] == torch.__version__
-    assert all(0 <= r["map50"] <= 1 or np.isnan(r["map50"]) for r in report["runs"])
-    # started again with the same settings, it keeps the finished run instead of redoing it
-    assert main(["detect", "ablation", "--out", str(out), "--variants", "cbam-tr", "--seeds", "0", "--steps", "1",
-                 "--batch-size", "2", "--train-frames", "2", "--val-frames", "2", "--size", "64", "192"]) == 0
-    assert json.loads(out.read_text())["runs"][0]["train_seconds"] == report["runs"][0]["train_seconds"]
+def test_study_runs_are_todays_train_configs():
+    # the TrainConfig each run of results/detection_ablation.json was trained with (before
+    # the study pipeline), field by field: 40 warm-up steps of 400, beta1 0.937, log every 40
+    cfg = DetectionStudy()
+    for seed in cfg.seeds:
+        assert cfg.train_config(seed) == TrainConfig(
+            max_steps=400, batch_size=8, optimizer="adam", lr=3e-3, lr_schedule="cosine", warmup_steps=40,
+            final_lr_ratio=0.05, betas=(0.937, 0.999), seed=seed, progress=False, log_every=40)
+
+
+def test_detect_study_writes_a_study_file_and_resumes(tmp_path):
+    out = tmp_path / "study.json"
+    argv = ["detect", "study", "--out", str(out), "variants=['', '-cbam-tr']", "seeds=[0]", "steps=1",
+            "batch_size=2", "train_frames=2", "val_frames=2", "image_size=[64, 192]", "fps_iterations=1"]
+    assert main(argv) == 0
+    report = study.load(out, study="detection")
+    assert [r["name"] for r in report["runs"]] == ["yolov5n", "yolov5n-cbam-tr"]
+    assert report["command"].startswith("python") and report["config"]["image_size"] == [64, 192]
+    assert report["provenance"]["torch"] == torch.__version__ and all(r["code"] for r in report["runs"])
+    assert all(0 <= r["map50"] <= 1 for r in report["runs"] if r["map50"] is not None)
+    rows = summary_rows(report)
+    assert rows[0]["delta_map50"] == 0 and np.isnan(rows[1]["map50_std"])  # one seed: no spread
+    # started again with the same settings, it keeps the finished runs instead of redoing them
+    assert main(argv) == 0
+    assert [r["train_seconds"] for r in study.load(out)["runs"]] == [r["train_seconds"] for r in report["runs"]]

@@ -1,7 +1,8 @@
 """Vehicle detection glue (thesis §4.1.3, §4.2.3): loss for the Trainer, prediction, evaluation.
 
-The notebook, the CLI (``python -m thesislib detect ...``) and the ablation script all call
-these functions, so a number in the book comes from the same code as a full-scale run.
+The notebook, the CLI (``python -m thesislib detect ...``) and the study
+(``tasks.detection_ablation``) all call these functions, so a number in the book comes from
+the same code as a full-scale run.
 """
 from __future__ import annotations
 
@@ -104,6 +105,7 @@ def train_detector(name: str, train_set: Dataset, config: TrainConfig, val_set: 
 
     trainer = Trainer(model, config, train_set, make_loss_fn(model, loss_cfg, amp, channels_last),
                       eval_fn=eval_fn if val_set is not None else None,
-                      collate_fn=collate_detection, model_name=name, model_config=model.cfg)
+                      collate_fn=collate_detection, model_name=name,
+                      model_config=models.config_dict(model))
     history = trainer.fit()
     return DetectorRun(name, model, history)

@@ -1,10 +1,11 @@
 """The Table 4.7 analogue: every YOLOv5 variant of the thesis, several seeds, one equal budget.
 
-``python -m thesislib detect ablation --out results/detection_ablation.json`` trains each
-variant on the same SynthRoad frames (exported as KITTI and read back) for the same number
-of steps per seed, evaluates mAP@0.5 and mAP@0.5:0.95 on held-out frames, measures FPS
-(fused model, batch 1) and writes one JSON file with the exact command, config, seeds,
-versions and machine. The thesis' own numbers (its Auckland frames, 150 epochs, Colab's K80 GPU, §4.1.3,
+``python -m thesislib detect study --out results/detection_ablation.json`` trains each
+variant on the same SynthRoad frames (``data.detection.synthroad_detection``: exported as
+KITTI, read back with the "moderate" filter) for the same number of steps per seed,
+evaluates mAP@0.5 and mAP@0.5:0.95 on held-out frames, measures FPS (fused model, batch 1)
+and writes one results file through ``thesislib.study`` (the command, config, provenance
+and every run, rewritten after each run, resumable). The thesis' own numbers (its Auckland frames, 150 epochs, Colab's K80 GPU, §4.1.3,
 §4.2.3) sit beside ours in the notebook; ours are a CPU-sized budget and say so.
 
 The thesis' tables of the detection chapter live here, typed once, and the notebook prints
@@ -19,18 +20,16 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from thesislib import utils
-from thesislib.data.detection import DetectionDataset
-from thesislib.data.synthetic import SynthRoad
+from thesislib import study, utils
+from thesislib.data.detection import synthroad_detection
 from thesislib.metrics.detection import images_per_second
-from thesislib.tasks.ablation_report import AblationReport, TrainingBudget, beyond_spread
+from thesislib.models.yolov5 import SIZES
 from thesislib.tasks.detection import evaluate_detector, train_detector
 
-__all__ = ["AblationConfig", "TABLE_5_2_EPOCHS", "THESIS_TABLE_4_7", "THESIS_TABLE_5_1", "THESIS_TABLE_5_2",
-           "THESIS_TABLE_5_3", "VARIANTS", "paired_verdict", "run_ablation", "summary_rows", "table_4_7_vs_5_3",
+__all__ = ["DetectionStudy", "STUDY", "TABLE_5_2_EPOCHS", "THESIS_TABLE_4_7", "THESIS_TABLE_5_1", "THESIS_TABLE_5_2",
+           "THESIS_TABLE_5_3", "VARIANTS", "paired_verdict", "run_study", "summary_rows", "table_4_7_vs_5_3",
            "thesis_gaps"]
 
 #: Table 4.7 (batch 16): method -> (mAP@0.5 %, mAP@0.5:0.95 %, FPS).
@@ -66,11 +65,14 @@ THESIS_TABLE_5_3 = {
 VARIANTS = {"": "YOLOv5", "-ca": "YOLOv5-CA", "-ca-tr": "YOLOv5-CA-Transformer", "-se": "YOLOv5-SE",
             "-se-tr": "YOLOv5-SE-Transformer", "-cbam": "YOLOv5-CBAM", "-cbam-tr": "YOLOv5-CBAM-Transformer",
             "-se-c3": "YOLOv5-SE (in every backbone C3)"}
+#: The study name its results file records (``study.load(path, study=STUDY)``).
+STUDY = "detection"
 
 
 @dataclass(frozen=True)
-class AblationConfig(TrainingBudget):
-    """One equal budget for all variants (the training fields: :class:`TrainingBudget`).
+class DetectionStudy(study.Budget):
+    """One equal budget for all variants (the training fields: :class:`thesislib.study.Budget`;
+    Adam's beta1 is YOLO's momentum 0.937, as in the thesis' settings ``detection.THESIS_TRAIN``).
 
     Attributes:
         size_letter: the YOLOv5 size every variant is built at (``n`` fits a CPU).
@@ -78,9 +80,12 @@ class AblationConfig(TrainingBudget):
         variants: registry suffixes (keys of :data:`VARIANTS`).
         seeds: one run per seed and variant (weights, data order and flips follow it).
         image_size: ``(H, W)`` of the SynthRoad frames.
-        train_frames, val_frames: SynthRoad frames (held-out ones come from other seeds' scenes).
+        train_frames, val_frames: SynthRoad frames (``synthroad_detection``: the held-out ones
+            are scenes no training frame reaches).
+        fps_iterations: timed forward passes of the FPS column.
     """
 
+    betas: tuple[float, float] = (0.937, 0.999)
     size_letter: str = "n"
     width: float | None = 0.125
     variants: tuple[str, ...] = tuple(VARIANTS)
@@ -89,6 +94,16 @@ class AblationConfig(TrainingBudget):
     train_frames: int = 256
     val_frames: int = 64
     fps_iterations: int = 10
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "variants", tuple(self.variants))
+        object.__setattr__(self, "seeds", tuple(self.seeds))
+        unknown = [v for v in self.variants if v not in VARIANTS]
+        if unknown:
+            raise ValueError(f"variants {unknown} unknown; choose from {list(VARIANTS)} ('' is plain YOLOv5)")
+        if self.size_letter not in SIZES:
+            raise ValueError(f"size_letter {self.size_letter!r} unknown; choose from {', '.join(SIZES)}")
 
 
 def thesis_gaps() -> dict[str, float]:
@@ -109,45 +124,35 @@ def table_4_7_vs_5_3() -> dict:
 
 
 def paired_verdict(delta: float, spread: float) -> str:
-    """The book's one rule (:func:`~thesislib.tasks.ablation_report.beyond_spread`) as the
-    detection chapter words it, for two detectors trained with the same seeds."""
-    beyond = beyond_spread(delta, spread)
+    """The book's one rule (:func:`thesislib.study.beyond_spread`) as the detection chapter
+    words it, for two detectors trained with the same seeds."""
+    beyond = study.beyond_spread(delta, spread)
     if beyond is None:
         return "one seed: no spread to compare with"
     return "larger than twice its spread over seeds" if beyond else "not larger than twice its spread over seeds"
 
 
-def _datasets(cfg: AblationConfig, folder: Path) -> tuple[DetectionDataset, DetectionDataset]:
-    synth = SynthRoad(seed=0, size=cfg.image_size)
-    synth.export_kitti(folder / "train", cfg.train_frames)
-    synth.export_kitti(folder / "val", cfg.val_frames, start=10**6)  # scenes never trained on
-    # KITTI's "moderate" difficulty, as in the notebook: >= 6.7 % of the image height tall,
-    # at most partly occluded, at most 30 % truncated.
-    moderate = dict(min_height=0.067 * cfg.image_size[0], max_occlusion=1, max_truncation=0.3)
-    return (DetectionDataset(folder / "train", cfg.image_size, flip=True, **moderate),
-            DetectionDataset(folder / "val", cfg.image_size, **moderate))
+def run_study(cfg: DetectionStudy = DetectionStudy(), out: str | Path | None = None,
+              progress: bool = False, command: str | None = None) -> dict:
+    """Train and evaluate every variant for every seed; the results file is ``out``.
 
-
-def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None = None,
-                 progress: bool = False, command: str | None = None) -> dict:
-    """Train and evaluate every variant for every seed; write the report to ``out`` (JSON).
-
-    Resumable: the report is an :class:`~thesislib.tasks.ablation_report.AblationReport`.
+    Resumable: a :class:`thesislib.study.Report` keyed by ``(variant, seed)``, rewritten after
+    every run; started again with the same config it skips the finished runs.
 
     Returns:
-        ``{"command", "config", "environment", "runs": [{variant, name, seed, map50,
-        map50_95, precision, recall, fps, params, gflops_640, train_seconds}, ...]}``.
+        The report (``study.load``'s shape); each run ``{variant, name, seed, map50, map50_95,
+        precision, recall, fps, params, gflops_640, train_seconds, history, code}``.
     """
-    report = AblationReport(cfg, out, command or f"run_ablation({cfg!r})", key=("variant", "seed"))
+    report = study.Report(STUDY, cfg, out, key=("variant", "seed"), command=command)
     with tempfile.TemporaryDirectory() as tmp:
-        train_set, val_set = _datasets(cfg, Path(tmp))
+        train_set, val_set = synthroad_detection(tmp, cfg.image_size, cfg.train_frames, cfg.val_frames)
         for suffix in cfg.variants:
             name = f"yolov5{cfg.size_letter}{suffix}"
             for seed in cfg.seeds:
                 if report.done(variant=suffix, seed=seed):
                     continue
                 start = time.perf_counter()
-                run = train_detector(name, train_set, cfg.train_config(seed, progress),
+                run = train_detector(name, train_set, cfg.train_config(seed, progress=progress),
                                      **({} if cfg.width is None else {"width": cfg.width}))
                 seconds = time.perf_counter() - start
                 metrics = evaluate_detector(run.model, val_set)
@@ -165,28 +170,24 @@ def run_ablation(cfg: AblationConfig = AblationConfig(), out: str | Path | None 
     return report.write()
 
 
-def _nan(value) -> float:
-    return math.nan if value is None else value  # the report stores NaN as null
-
-
 def summary_rows(report: dict) -> list[dict]:
-    """Per variant: mean and spread (sample std over seeds) of mAP@0.5, mAP@0.5:0.95 and FPS,
-    and the paired difference to the plain YOLOv5 of the same seed (the ablation delta)."""
+    """Per variant: mean and sample std over seeds (``study.summarize``) of mAP@0.5,
+    mAP@0.5:0.95 and FPS, and the seed-paired gap to the plain YOLOv5 (``study.compare``,
+    the ablation delta; NaN without a plain YOLOv5 run)."""
     runs = report["runs"]
-    baseline = {r["seed"]: r for r in runs if r["variant"] == ""}
+    spreads = study.summarize(runs, by=("variant",), metrics=("map50", "map50_95", "fps"))
+    has_baseline = any(r["variant"] == "" for r in runs)
     rows = []
-    for suffix in dict.fromkeys(r["variant"] for r in runs):
-        mine = [r for r in runs if r["variant"] == suffix]
-        row = dict(variant=suffix, name=mine[0]["name"], thesis_name=VARIANTS.get(suffix, suffix),
-                   seeds=len(mine), params=mine[0]["params"], gflops_640=mine[0]["gflops_640"])
-        for key in ("map50", "map50_95", "fps"):
-            values = np.array([_nan(r[key]) for r in mine], dtype=np.float64)
-            row[key] = float(values.mean())
-            row[f"{key}_std"] = float(values.std(ddof=1)) if len(values) > 1 else float("nan")
+    for (suffix,), spread in spreads.items():
+        first = next(r for r in runs if r["variant"] == suffix)
+        row = dict(variant=suffix, name=first["name"], thesis_name=VARIANTS.get(suffix, suffix),
+                   seeds=sum(r["variant"] == suffix for r in runs), params=first["params"],
+                   gflops_640=first["gflops_640"])
+        for key, value in spread.items():
+            row[key], row[f"{key}_std"] = value.mean, value.std
         for key in ("map50", "map50_95"):
-            deltas = np.array([_nan(r[key]) - _nan(baseline[r["seed"]][key]) for r in mine if r["seed"] in baseline])
-            row[f"delta_{key}"] = float(deltas.mean()) if len(deltas) else float("nan")
-            row[f"delta_{key}_std"] = float(deltas.std(ddof=1)) if len(deltas) > 1 else float("nan")
+            gap = study.compare(runs, key, a={"variant": suffix}, b={"variant": ""}) if has_baseline \
+                else study.Gap(math.nan, math.nan, 0)
+            row[f"delta_{key}"], row[f"delta_{key}_std"] = gap.delta, gap.std
         rows.append(row)
     return rows
-

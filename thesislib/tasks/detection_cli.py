@@ -1,124 +1,227 @@
-"""``python -m thesislib detect train|eval|ablation``: the vehicle detector at full scale (§4.1.3, §4.2.3).
+"""``python -m thesislib detect train|eval|study``: the vehicle detector at full scale (§4.1.3, §4.2.3).
 
-* ``train --data PATH --model yolov5s-cbam-tr --out runs/detect [--hyp thesis|v5] [--epochs 150]
-  [--size 640 640] [--device cuda --amp --channels-last] [key=value ...]``: KITTI-object or
-  YOLO-format folders (``data.detection.open_detection_folder``); the thesis' Adam, lr 1e-4,
-  batch 16, 150 epochs are the defaults, ``--hyp v5`` selects YOLOv5 v5.0's SGD settings, and
-  ``key=value`` overrides any ``TrainConfig`` field. ``--val-data`` adds mAP evaluations.
-  Without ``--data`` it trains on SynthRoad frames.
-* ``eval --checkpoint runs/detect/ckpt-*.pt --data PATH``: mAP@0.5, mAP@0.5:0.95, P, R, FPS.
-* ``ablation --out results/detection_ablation.json``: the Table 4.7 detectors × seeds on
-  SynthRoad at a CPU-sized budget (``thesislib.tasks.detection_ablation``).
+Every verb is driven by one dataclass (``--config run.yaml key=value ...``; ``--help`` lists
+the keys with their defaults); flags only for what a user points at:
+
+* ``train [--data PATH] [--out runs/detect] [key=value ...]`` (:class:`DetectionTrainConfig`):
+  a KITTI-object or YOLO-format folder (``data.detection.open_detection_folder``), or without
+  ``--data`` SynthRoad frames (``data.detection.synthroad_detection``). The defaults are the
+  thesis' settings: yolov5s-cbam-tr at 640 × 640, Adam, lr 1e-4, batch 16, 150 epochs;
+  ``train.lr=...`` etc. change the ``TrainConfig``, ``loss.box=...`` the YOLO loss. YOLOv5
+  v5.0's SGD settings (``tasks.detection.V5_TRAIN``): ``train.optimizer=sgd train.lr=0.01
+  train.momentum=0.937 train.weight_decay=5e-4``. The run's config is written beside its
+  checkpoints (``config.yaml``; ``--config`` reads it back).
+* ``eval --checkpoint runs/detect/ckpt-*.pt [--data PATH]`` (:class:`DetectionEvalConfig`):
+  mAP@0.5, mAP@0.5:0.95, P, R, FPS of the model the checkpoint holds (``models.load``), on
+  the folder, or on the run's held-out SynthRoad frames.
+* ``study [--out results/detection_ablation.json]`` (``detection_ablation.DetectionStudy``):
+  the Table 4.7 detectors × seeds on SynthRoad at a CPU-sized budget.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
-import math
-import sys
+import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 import yaml
 
-from thesislib import models
-from thesislib.checkpoint import load_checkpoint
-from thesislib.cli import add_config_arguments, parse_overrides
-from thesislib.data.detection import DetectionDataset
-from thesislib.data.synthetic import SynthRoad
+from thesislib import models, study, utils
+from thesislib.config import ConfigError, Verb, check_choice, parse_overrides
+from thesislib.data.detection import DetectionDataset, kitti_moderate, synthroad_detection
 from thesislib.engine import TrainConfig
+from thesislib.losses.yolo import YOLOLossConfig
 from thesislib.metrics.detection import images_per_second
 from thesislib.tasks import detection as task
 from thesislib.tasks import detection_ablation as ablation
 
+__all__ = ["DetectionEvalConfig", "DetectionTrainConfig", "ThesisTrainConfig", "VERBS"]
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=("train", "eval", "ablation"))
-    parser.add_argument("--data", type=Path, default=None, help="KITTI-object or YOLO folder; none: SynthRoad")
-    parser.add_argument("--val-data", type=Path, default=None, help="train: folder evaluated during training")
-    parser.add_argument("--model", default="yolov5s-cbam-tr", metavar="NAME",
-                        choices=[n for n in models.available() if n.startswith("yolov5")])
-    parser.add_argument("--num-classes", type=int, default=1, help="1: every Car/Van/Truck is 'vehicle'")
-    parser.add_argument("--size", type=int, nargs=2, default=[640, 640], metavar=("H", "W"))
-    parser.add_argument("--hyp", choices=("thesis", "v5"), default="thesis")
-    parser.add_argument("--epochs", type=int, default=150)
-    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--amp", action="store_true", help="bfloat16 autocast (GPU)")
-    parser.add_argument("--channels-last", action="store_true")
-    parser.add_argument("--checkpoint", type=Path, default=None, help="eval: a ckpt-*.pt file")
-    parser.add_argument("--out", type=Path, default=None, help="train: checkpoint folder; ablation: JSON file")
-    parser.add_argument("--frames", type=int, default=2250, help="SynthRoad training frames (thesis: 3:1 of 3,000)")
-    parser.add_argument("--variants", nargs="+", default=[v.lstrip("-") or "plain" for v in ablation.VARIANTS],
-                        help="ablation: name suffixes (plain, ca, ca-tr, se, se-tr, cbam, cbam-tr, se-c3)")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="ablation: seeds")
-    parser.add_argument("--steps", type=int, default=ablation.AblationConfig.steps, help="ablation: steps per run")
-    parser.add_argument("--width", type=float, default=ablation.AblationConfig.width,
-                        help="ablation: width multiple of every variant")
-    parser.add_argument("--batch-size", type=int, default=ablation.AblationConfig.batch_size, help="ablation")
-    parser.add_argument("--size-letter", default=ablation.AblationConfig.size_letter, choices=("n", "s", "m"),
-                        help="ablation: the YOLOv5 size of every variant")
-    parser.add_argument("--train-frames", type=int, default=ablation.AblationConfig.train_frames)
-    parser.add_argument("--val-frames", type=int, default=ablation.AblationConfig.val_frames)
-    add_config_arguments(parser)
+_DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
+#: The file ``train`` writes beside its checkpoints: its :class:`DetectionTrainConfig`.
+RUN_CONFIG = "config.yaml"
 
 
-def _dataset(args: argparse.Namespace, root: Path | None, train: bool) -> DetectionDataset:
-    if root is None:  # SynthRoad, rendered and exported once per folder
-        root = Path("runs/synthroad_detect") / ("train" if train else "val")
-        if not (root / "training").exists():
-            n = args.frames if train else max(args.frames // 3, 1)
-            SynthRoad(seed=0, size=tuple(args.size)).export_kitti(root, n, start=0 if train else 10**6)
-    return DetectionDataset(root, tuple(args.size), flip=train)
+@dataclass(frozen=True)
+class ThesisTrainConfig(TrainConfig):
+    """``engine.TrainConfig`` with the thesis' settings (``tasks.detection.THESIS_TRAIN``, §4.1.3)
+    as its defaults, so ``train.lr=...`` changes one field and keeps the others; the device
+    is CUDA when there is one."""
+
+    batch_size: int = task.THESIS_TRAIN.batch_size
+    lr: float = task.THESIS_TRAIN.lr
+    optimizer: str = task.THESIS_TRAIN.optimizer
+    betas: tuple[float, float] = task.THESIS_TRAIN.betas
+    checkpoint_dir: str | None = "runs/detect"
+    device: str = _DEVICE
 
 
-def _train(args: argparse.Namespace) -> int:
-    base = task.THESIS_TRAIN if args.hyp == "thesis" else task.V5_TRAIN
-    train_set = _dataset(args, args.data, train=True)
-    steps = args.epochs * max(len(train_set) // base.batch_size, 1)
-    defaults = dataclasses.asdict(base) | dict(max_steps=steps, device=args.device,
-                                               checkpoint_dir=str(args.out or "runs/detect"))
-    # The preset, then the yaml file, then key=value overrides, later ones winning (JSON is YAML).
-    from_file = yaml.safe_load(args.config.read_text()) or {} if args.config else {}
-    config = parse_overrides(TrainConfig, None, [f"{k}={json.dumps(v)}" for k, v in (defaults | from_file).items()]
-                             + list(args.overrides))
-    val_set = _dataset(args, args.val_data, train=False) if args.val_data or args.data is None else None
-    run = task.train_detector(args.model, train_set, config, val_set=val_set, num_classes=args.num_classes,
-                              amp=args.amp, channels_last=args.channels_last)
-    print(json.dumps(run.history[-1], indent=1))
+@dataclass(frozen=True)
+class DetectionTrainConfig:
+    """What ``detect train`` trains, on what, for how long (defaults: the thesis, §4.1.3, §4.2.3).
+
+    Attributes:
+        model: a registered detector (``models.available(task="detection")``).
+        width: the model's width multiple (``None``: its size's; 0.125 gives a CPU-sized one).
+        num_classes: 1: every Car, Van and Truck is "vehicle", as in the thesis.
+        size: ``(H, W)`` of the letterboxed input, multiples of 32.
+        frames, val_frames: SynthRoad training and held-out frames (without ``--data``; the
+            thesis: a 3:1 split of 3,000).
+        val_data: a folder evaluated at ``train.eval_every`` and at the end (with ``--data``).
+        epochs: the thesis' 150 epochs: ``train.max_steps`` becomes ``epochs × (training
+            frames // train.batch_size)``; ``null`` trains for ``train.max_steps``.
+        amp, channels_last: bfloat16 autocast and NHWC images (GPU speed-ups).
+        train: the engine's settings (``--out`` sets ``train.checkpoint_dir``).
+        loss: the YOLO loss' gains and rules (YOLOv5 v5.0's ``hyp.scratch.yaml``).
+    """
+
+    model: str = "yolov5s-cbam-tr"
+    width: float | None = None
+    num_classes: int = 1
+    size: tuple[int, int] = (640, 640)
+    frames: int = 2250
+    val_frames: int = 750
+    val_data: str | None = None
+    epochs: int | None = 150
+    amp: bool = False
+    channels_last: bool = False
+    train: ThesisTrainConfig = field(default_factory=ThesisTrainConfig)
+    loss: YOLOLossConfig = field(default_factory=YOLOLossConfig)
+
+    def __post_init__(self) -> None:
+        check_choice("model", self.model, models.available(task="detection"), "a detection model")
+        object.__setattr__(self, "size", tuple(self.size))
+        _check_size(self.size)
+        if self.epochs is not None and self.train.max_steps != ThesisTrainConfig.max_steps:
+            raise ConfigError(f"train.max_steps={self.train.max_steps} and epochs={self.epochs} both set the "
+                              "length of the run; give epochs=null to train for train.max_steps")
+        if self.epochs is not None and self.epochs < 1:
+            raise ConfigError(f"epochs={self.epochs}: expected >= 1 (or null)")
+
+
+@dataclass(frozen=True)
+class DetectionEvalConfig:
+    """What ``detect eval`` measures; ``None`` takes the value of the run the checkpoint comes
+    from (its ``config.yaml``; without one, :class:`DetectionTrainConfig`'s default).
+
+    Attributes:
+        size: ``(H, W)`` of the letterboxed input.
+        frames: held-out SynthRoad frames (without ``--data``).
+        batch_size, conf_threshold, iou_threshold: YOLOv5's evaluation settings.
+        fps_iterations: timed forward passes (batch 1, fused model) of the FPS figure.
+        device: where the model runs.
+    """
+
+    size: tuple[int, int] | None = None
+    frames: int | None = None
+    batch_size: int = 8
+    conf_threshold: float = 0.001
+    iou_threshold: float = 0.6
+    fps_iterations: int = 10
+    device: str = _DEVICE
+
+    def __post_init__(self) -> None:
+        if self.size is not None:
+            object.__setattr__(self, "size", tuple(self.size))
+            _check_size(self.size)
+
+
+def _check_size(size: tuple[int, int]) -> None:
+    if len(size) != 2 or size[0] % 32 or size[1] % 32 or min(size) < 32:
+        raise ConfigError(f"size={list(size)}: expected [H, W], multiples of 32 (the detector's stride)")
+
+
+def _folder(path: Path, size: tuple[int, int], flip: bool = False) -> DetectionDataset:
+    """A dataset folder with the chapter's KITTI "moderate" filter (what SynthRoad's recipe uses)."""
+    if not Path(path).is_dir():
+        raise ConfigError(f"{path}: no such folder (expected a KITTI-object or YOLO-format dataset)")
+    return DetectionDataset(path, size, flip=flip, **kitti_moderate(size[0]))
+
+
+def _data_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", type=Path, default=None,
+                        help="KITTI-object or YOLO-format folder; none: SynthRoad frames")
+
+
+def _train_arguments(parser: argparse.ArgumentParser) -> None:
+    _data_arguments(parser)
+    parser.add_argument("--out", type=Path, default=None, help="checkpoint folder (sets train.checkpoint_dir)")
+
+
+def _train(cfg: DetectionTrainConfig, args: argparse.Namespace) -> int:
+    out = str(args.out) if args.out is not None else cfg.train.checkpoint_dir
+    with tempfile.TemporaryDirectory(prefix="thesislib_detect_") as tmp:
+        if args.data is None:
+            train_set, val_set = synthroad_detection(tmp, cfg.size, cfg.frames, cfg.val_frames)
+        else:
+            train_set, val_set = _folder(args.data, cfg.size, flip=True), None
+        if cfg.val_data is not None:
+            val_set = _folder(Path(cfg.val_data), cfg.size)
+        steps = cfg.train.max_steps if cfg.epochs is None else \
+            cfg.epochs * max(len(train_set) // cfg.train.batch_size, 1)
+        config = dataclasses.replace(cfg.train, max_steps=steps, checkpoint_dir=out)
+        if out is not None:  # the run's config beside its checkpoints, for eval and a rerun
+            Path(out).mkdir(parents=True, exist_ok=True)
+            record = dataclasses.asdict(dataclasses.replace(cfg, epochs=None, train=config))
+            (Path(out) / RUN_CONFIG).write_text(yaml.safe_dump(study.json_safe(record), sort_keys=False))
+        run = task.train_detector(cfg.model, train_set, config, val_set=val_set, loss_cfg=cfg.loss,
+                                  num_classes=cfg.num_classes, amp=cfg.amp, channels_last=cfg.channels_last,
+                                  **({} if cfg.width is None else {"width": cfg.width}))
+    print(json.dumps(study.json_safe(run.history[-1]), indent=1))
     return 0
 
 
-def _eval(args: argparse.Namespace) -> int:
-    if args.checkpoint is None:
-        raise SystemExit("eval needs --checkpoint runs/detect/ckpt-XXXXXXXX.pt")
-    state = load_checkpoint(args.checkpoint)
-    name = state.get("model_name") or args.model
-    config = state.get("model_config") or {}
-    model = models.create(name, **{k: v for k, v in config.items() if k in ("num_classes", "depth", "width")})
-    load_checkpoint(args.checkpoint, model, model_name=name)
-    model.to(args.device)
-    out = task.evaluate_detector(model, _dataset(args, args.data, train=False), device=args.device)
-    fps = images_per_second(model, tuple(args.size), batch_size=1, device=args.device)
+def _eval_arguments(parser: argparse.ArgumentParser) -> None:
+    _data_arguments(parser)
+    parser.add_argument("--checkpoint", type=Path, required=True, help="a ckpt-*.pt file `detect train` wrote")
+
+
+def _eval(cfg: DetectionEvalConfig, args: argparse.Namespace) -> int:
+    if not args.checkpoint.is_file():
+        raise ConfigError(f"--checkpoint {args.checkpoint}: no such file")
+    model = models.load(args.checkpoint, task="detection").to(cfg.device)
+    saved = args.checkpoint.parent / RUN_CONFIG
+    run = parse_overrides(DetectionTrainConfig, saved) if saved.is_file() else DetectionTrainConfig()
+    size = cfg.size or run.size
+    with tempfile.TemporaryDirectory(prefix="thesislib_detect_") as tmp:
+        if args.data is not None:
+            val_set = _folder(args.data, size)
+        else:  # the run's held-out frames (the recipe also renders one training frame)
+            val_set = synthroad_detection(tmp, size, 1, cfg.frames or run.val_frames)[1]
+        out = task.evaluate_detector(model, val_set, cfg.batch_size, cfg.conf_threshold, cfg.iou_threshold,
+                                     device=cfg.device)
+    fps = images_per_second(model, size, batch_size=1, iterations=cfg.fps_iterations, device=cfg.device)
     result = {k: out[k] for k in ("map50", "map50_95", "precision", "recall")} | {"fps_batch1": fps}
-    print(json.dumps({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in result.items()}, indent=1))
+    print(json.dumps(study.json_safe(dict(checkpoint=str(args.checkpoint), images=len(val_set), **result)),
+                     indent=1))
     return 0
 
 
-def _ablation(args: argparse.Namespace) -> int:
-    size = tuple(args.size) if args.size != [640, 640] else ablation.AblationConfig.image_size
-    variants = tuple("" if v == "plain" else f"-{v}" for v in args.variants)
-    cfg = dataclasses.replace(ablation.AblationConfig(), variants=variants, seeds=tuple(args.seeds),
-                              steps=args.steps, batch_size=args.batch_size, size_letter=args.size_letter,
-                              width=args.width, image_size=size, train_frames=args.train_frames,
-                              val_frames=args.val_frames)
-    command = "python -m thesislib " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["detect"] else None
-    report = ablation.run_ablation(cfg, out=args.out or "results/detection_ablation.json", progress=True,
-                                   command=command)
+def _study_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("results/detection_ablation.json"),
+                        help="the results file (resumed when it holds runs of the same config)")
+
+
+def _study(cfg: ablation.DetectionStudy, args: argparse.Namespace) -> int:
+    torch.set_num_threads(utils.default_threads())  # OMP_NUM_THREADS, else 2; the file records it
+    try:
+        report = ablation.run_study(cfg, out=args.out, progress=True)
+    except study.StudyError as error:  # an --out holding another study's runs
+        raise ConfigError(str(error)) from error
     for row in ablation.summary_rows(report):
-        print(row)
+        print(f"{row['thesis_name']:<34} mAP@0.5 {row['map50']:.3f} ± {row['map50_std']:.3f}   "
+              f"Δ vs YOLOv5 {row['delta_map50']:+.3f} ± {row['delta_map50_std']:.3f}")
     return 0
 
 
-def main(args: argparse.Namespace) -> int:
-    return {"train": _train, "eval": _eval, "ablation": _ablation}[args.action](args)
+VERBS = [
+    Verb("train", "train a detector (defaults: the thesis' settings, §4.1.3)", _train, DetectionTrainConfig,
+         _train_arguments),
+    Verb("eval", "mAP@0.5, mAP@0.5:0.95, P, R and FPS of a checkpoint", _eval, DetectionEvalConfig,
+         _eval_arguments),
+    Verb("study", "the Table 4.7 variants × seeds at one budget, into a results file", _study,
+         ablation.DetectionStudy, _study_arguments),
+]
