@@ -70,10 +70,11 @@ import torch
 from IPython.display import Image
 from myst_nb import glue
 
-from thesislib import models, utils, viz
-from thesislib.data import SynthRoad, mot, sample_path
-from thesislib.data.detection import DetectionDataset
+from thesislib import models, study, utils, viz
+from thesislib.data import mot, sample_path
+from thesislib.data.detection import synthroad_detection
 from thesislib.data.kitti_labels import read_tracking_labels
+from thesislib.data.tracking import SiamPairDataset, drive_truth, synthroad_drives
 from thesislib.metrics import clear_mot, ope_curves
 from thesislib.models.siamrpn import SiamRPNConfig
 from thesislib.tasks import detection as detection_task
@@ -266,11 +267,10 @@ assert not differ["py-motmetrics"], "clear_mot follows py-motmetrics"
 # number below) have different seeds, so different roads and traffic.
 
 # %%
-train_drives = [SynthRoad(seed=SEED + 10 + s, size=SIZE).sequence(DRIVE_FRAMES) for s in range(N_TRAIN_DRIVES)]
-test_drives = [SynthRoad(seed=SEED + 100 + s, size=SIZE).sequence(DRIVE_FRAMES) for s in range(N_TEST_DRIVES)]
-# evaluated vehicles: KITTI's "moderate" height (25 of 375 rows), at most half hidden, 30 % truncated
-evaluated = dict(min_height=0.067 * SIZE[0], max_occlusion=0.5, max_truncation=0.3)
-truth = [task.frames_to_mot(drive, **evaluated) for drive in test_drives]
+train_drives, test_drives = synthroad_drives(SIZE, N_TRAIN_DRIVES, N_TEST_DRIVES, DRIVE_FRAMES, seed=SEED)
+# evaluated vehicles (data.tracking.evaluated_vehicles): KITTI's "moderate" height (25 of 375 rows),
+# at most half hidden, 30 % truncated
+truth = drive_truth(test_drives, SIZE[0])
 print(f"{len(train_drives)} training and {len(test_drives)} held-out drives of {DRIVE_FRAMES} frames; held out: "
       f"{sum(len(g) for g, _ in truth)} evaluated boxes of {sum(len(np.unique(g[:, 1])) for g, _ in truth)} vehicles, "
       f"{sum(len(i) for _, i in truth)} ignored (smaller, hidden or truncated)")
@@ -316,7 +316,7 @@ for name, kwargs in [("siamrpn-alexnet", {}), ("CPU version", SIAM)]:
 
 # %%
 siam_config = SiamRPNConfig(**SIAM)
-pairs = task.SiamPairDataset(train_drives, siam_config, num_pairs=SIAM_STEPS * SIAM_BATCH, seed=SEED)
+pairs = SiamPairDataset(train_drives, siam_config, num_pairs=SIAM_STEPS * SIAM_BATCH, seed=SEED)
 print(f"{len(pairs.candidates)} (vehicle, frame, later frame) candidates; {len(pairs)} pairs drawn")
 _ = viz.tracking.show_pairs([pairs[i] for i in range(5)])
 
@@ -355,7 +355,7 @@ _ = viz.plot_history({"SiamRPN (CPU)": siam_run.history}, ("loss", "cls", "loc")
 # (`task.pair_loss(None, ...)`).
 
 # %% tags=["nbval-ignore-output"]
-held_pairs = task.SiamPairDataset(test_drives, siam_config, num_pairs=64, seed=SEED)
+held_pairs = SiamPairDataset(test_drives, siam_config, num_pairs=64, seed=SEED)
 held_loss = {"trained": task.pair_loss(siamrpn, held_pairs),
              "at initialisation": task.pair_loss(task.initial_siamrpn(SEED, **SIAM), held_pairs),
              "uninformed": task.pair_loss(None, held_pairs)}
@@ -446,12 +446,9 @@ _ = viz.tracking.plot_ope_curves(results_ope)
 # MOTA it gives on the *training* drives (association only), never on the reported ones.
 
 # %%
-synth = SynthRoad(seed=SEED, size=SIZE)
-synth.export_kitti(workdir / "train", N_DET_TRAIN)
-synth.export_kitti(workdir / "val", 32, start=10**6)
-moderate = dict(min_height=0.067 * SIZE[0], max_occlusion=1, max_truncation=0.3)
-det_train = DetectionDataset(workdir / "train", SIZE, flip=True, cache=True, **moderate)  # read 25 times: decode once
-det_val = DetectionDataset(workdir / "val", SIZE, **moderate)
+# KITTI's "moderate" boxes of SynthRoad frames, held-out ones from data.detection.HELD_OUT_START;
+# the training frames are read 25 times: decode them once
+det_train, det_val = synthroad_detection(workdir, SIZE, N_DET_TRAIN, 32, seed=SEED, cache=True)
 det_config = dataclasses.replace(detection_task.THESIS_TRAIN, max_steps=DET_STEPS, lr=DET_LR, batch_size=8, **DET_SCHEDULE,
                                  seed=SEED, log_every=max(DET_STEPS // 10, 1),
                                  device="cuda" if FULL and torch.cuda.is_available() else "cpu")
@@ -475,7 +472,7 @@ detectors[DETECTORS[1]] = run.model.cpu().eval()
 print(f"{DETECTORS[1]}: trained in {time.perf_counter() - start:.0f} s wall")
 
 # %% tags=["nbval-ignore-output"]
-conf, train_truth = {}, [task.frames_to_mot(drive, **evaluated) for drive in train_drives]
+conf, train_truth = {}, drive_truth(train_drives, SIZE[0])
 for name, model in detectors.items():
     r = detection_task.evaluate_detector(model, det_val)
     print(f"{name}: {utils.count_parameters(model):,} parameters, held-out mAP@0.5 {r['map50']:.3f}, "
@@ -630,32 +627,30 @@ glue("trk_t48_fewest", fewest, display=False)
 # `..., centre-distance`). Its settings beside the page's, and its results, read back:
 
 # %%
-study = json.loads(Path(STUDY).read_text())
-settings = study["config"]
-print("from", STUDY, "| command:", study["command"])
+longer = study.load(STUDY, study="tracking")  # the results file, its shape checked
+settings, common = longer["config"], longer["common"]
+print("from", STUDY, "| command:", longer["command"])
 print(f"detectors: {settings['steps']} steps; SiamRPN: {settings['siam_steps']} steps at lr {settings['siam_lr']}, "
       f"warm-up and cosine decay (this page: {DET_STEPS} and {SIAM_STEPS} at {SIAM_LR}, constant); "
       f"{settings['test_drives']} held-out drives of {settings['drive_frames']} frames (this page: {N_TEST_DRIVES})")
-for name, ope in study["siamrpn_ope"].items():
+for name, ope in common["siamrpn_ope"].items():
     print(f"{name:<16} {ope['vehicles']} vehicles: precision at 20 px {ope['precision_at_20']:.3f}, "
           f"success AUC {ope['success_auc']:.3f}")
-for name, r in study.get("siamrpn_pair_loss", {}).items():
+for name, r in common["siamrpn_pair_loss"].items():
     if name != "pairs":
         print(f"held-out pair loss, {name:<18} {r['loss']:7.3f} (cls {r['cls']:.3f}, loc {r['loc']:.3f})")
 print(f"{'system':<58}{'mAP@0.5':>8}{'conf':>6}{'MOTA%':>7}{'MOTP%':>7}{'MOTP px':>8}{'FP':>5}{'FN':>5}{'IDSW':>6}"
       f"{'boxes':>7}")
-for run in study["runs"]:
+for run in longer["runs"]:
     for row, r in run["rows"].items():
         eq338 = f"{r['MOTP_eq338']:>8.2f}" if r.get("MOTP_eq338") is not None else f"{'-':>8}"
         print(f"{run['detector'] + ' + ' + row:<58}{run['map50']:>8.3f}{run['conf_threshold']:>6}"
               f"{100 * r['MOTA']:>7.1f}{100 * r['MOTP']:>7.1f}{eq338}{r['FP']:>5}{r['FN']:>5}{r['IDSW']:>6}"
               f"{r['num_objects']:>7}")
-if "siamrpn_pair_loss" not in study:
-    print("this file predates Eq. 3.38's MOTP, the pair losses and the centre-distance rows: re-run the study")
 
 # %%
-proposed = next(run for run in study["runs"] if run["detector"] == DETECTORS[0])["rows"]
-ope = study["siamrpn_ope"]
+proposed = next(run for run in longer["runs"] if run["detector"] == DETECTORS[0])["rows"]
+ope = common["siamrpn_ope"]
 wins = [m for m in ("precision_at_20", "success_auc") if ope["siamrpn"][m] > ope["first box kept"][m]]
 study_ope = ["does not beat the first-box baseline on either measure",
              "beats the first-box baseline on one of the two measures",
@@ -689,9 +684,9 @@ assert siam_row["MOTA"] >= 0.7, "MOTA floor of the thesis' system, trained longe
 # levels, which exercises the association on real trajectories, here with both costs.
 # Evaluation follows KITTI's devkit: cars and vans at least 25 px tall with occlusion ≤ 2 and
 # truncation ≤ 1 count; smaller ones and DontCare regions are ignored. The same runs from the command line:
-# `python -m thesislib track run --data PATH --from-gt 0.1 0.05 0.2 --out runs/track`
-# (add `--cost centre-distance` for the other cost) and
-# `python -m thesislib track eval --data PATH --results runs/track`.
+# `python -m thesislib track run --data PATH "from_gt=[0.1, 0.05, 0.2]" --out runs/track`
+# (add `cost=centre-distance` for the other cost) and
+# `python -m thesislib track eval --data PATH results=runs/track`.
 
 # %%
 kitti_root = Path(DATA or (os.environ.get("THESISLIB_KITTI_TRACKING_ROOT") if FULL else None)
@@ -699,8 +694,8 @@ kitti_root = Path(DATA or (os.environ.get("THESISLIB_KITTI_TRACKING_ROOT") if FU
 kitti_gts, kitti_ignored, kitti_boxes = [], [], []
 for label_file in sorted((kitti_root / "training" / "label_02").glob("*.txt")):
     objects = read_tracking_labels(label_file)
-    gt, skip = task.kitti_to_mot(objects, min_height=25)
-    every, _ = task.kitti_to_mot(objects, min_height=0)  # what a detector could see
+    gt, skip = mot.kitti_to_mot(objects, min_height=25)
+    every, _ = mot.kitti_to_mot(objects, min_height=0)  # what a detector could see
     n_frames = int(max(gt[:, 0].max(), every[:, 0].max()))
     kitti_gts.append(gt), kitti_ignored.append(skip)
     kitti_boxes.append([np.c_[every[every[:, 0] == t, 2:4], every[every[:, 0] == t, 2:4] + every[every[:, 0] == t, 4:6]]
