@@ -1,17 +1,17 @@
 """Chapter 1: capsule layers (Eq. 2.7–2.9, 3.3–3.6), the five segmentation models, their
 losses (Eq. 2.10), IoU metrics (Eq. 3.36) cross-checked against torchmetrics and an
-independent count, the data glue and the ``segment`` command."""
+independent count, the data glue and the chapter's study (the ``segment`` command is in
+``tests/test_cli_segmentation.py``)."""
 import dataclasses
-import json
 
 import numpy as np
 import pytest
 import torch
 from torchmetrics.classification import MulticlassJaccardIndex
 
-from thesislib import cli, losses, metrics, models, utils
+from thesislib import losses, metrics, models, study, utils
 from thesislib.data.segmentation import (Augment, SegmentationDataset, camvid_segmentation, scale_image,
-                                         synthroad_segmentation)
+                                         synthroad_segmentation, synthroad_segmentation_splits)
 from thesislib.engine import TrainConfig
 from thesislib.models.capsule_layers import ConvCapsule, dynamic_routing, matrix_votes, psquash, squash, vs_routing
 from thesislib.tasks import segmentation as task
@@ -170,7 +170,7 @@ def test_pose_is_psquashed_and_appearance_squashed():
 
 @pytest.mark.parametrize("name", NAMES)
 def test_output_shape_at_128(name):
-    model = models.create(name, num_classes=6, in_channels=3).eval()
+    model = models.create(name, num_classes=6, in_chans=3).eval()
     with torch.no_grad():
         assert model(torch.randn(1, 3, 128, 128)).shape == (1, 6, 128, 128)
 
@@ -185,8 +185,8 @@ def test_parameter_budget_fair_setting():
     for caps in ("segcaps-pa", "segcaps-pa-linear", "capvec-vs", "capvec-vs-coord", "capvec-dr"):
         for cnn in ("unet", "segnet"):
             assert abs(counts[caps] / counts[cnn] - 1) <= 0.05, (caps, cnn, counts)
-    assert utils.count_parameters(models.create("unet", classic=True)) == 31_037_958
-    assert utils.count_parameters(models.create("segnet", classic=True)) == 29_472_454
+    assert utils.count_parameters(models.create("unet-classic")) == 31_037_958
+    assert utils.count_parameters(models.create("segnet-classic")) == 29_472_454
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -342,24 +342,17 @@ def test_dataset_rejects_bad_labels_and_camvid_maps_six_classes():
     assert set(np.unique(camvid.labels)) <= set(range(6)) | {255}
 
 
-def test_segment_command_train_eval_ablation(tmp_path, capsys):
-    out = tmp_path / "run"
-    assert cli.main(["segment", "train", "max_steps=2", "checkpoint_every=2", "progress=false", "--model", "unet",
-                     "--size", "32", "32", "--frames", "4", "--out", str(out)]) == 0
-    checkpoint = sorted(out.glob("ckpt-*.pt"))[-1]
-    assert cli.main(["segment", "eval", "--checkpoint", str(checkpoint), "--size", "32", "32",
-                     "--frames", "4"]) == 0
-    assert "mIoU" in capsys.readouterr().out
-    results = tmp_path / "ablation.json"
-    assert cli.main(["segment", "ablation", "--models", "segnet", "--seeds", "0", "1", "--sizes", "32",
-                     "--steps", "2", "--train-frames", "8", "--test-frames", "4", "--out", str(results)]) == 0
-    report = json.loads(results.read_text())
-    assert cli.main(["segment", "ablation", "--models", "segnet", "--seeds", "0", "1", "--sizes", "32",
-                     "--steps", "2", "--train-frames", "8", "--test-frames", "4", "--out", str(results)]) == 0
-    assert json.loads(results.read_text())["results"] == report["results"]  # resumed: nothing rerun
-    assert len(report["results"]) == 2 and report["git_hash"] and report["settings"]["steps"] == 2
-    summary = task.summarise(report)[("segnet", 32)]
-    assert summary["seeds"] == 2 and 0 <= summary["miou_mean"] <= 1
+def test_synthroad_splits_are_the_old_recipe():
+    """Train frames 0..n-1 augmented, the next frames the test set: what the study, the
+    command and notebook 01 used to write out by hand."""
+    train_set, test_set = synthroad_segmentation_splits(16, 3, 2, seed=1)
+    assert isinstance(train_set.augment, Augment) and test_set.augment is None
+    assert np.array_equal(train_set.images, synthroad_segmentation(3, (16, 16), seed=1).images)
+    assert np.array_equal(test_set.images, synthroad_segmentation(2, (16, 16), seed=1, start=3).images)
+    (alone,) = synthroad_segmentation_splits((16, 16), 3, 2, seed=1, augment=False, splits=("test",))
+    assert alone.names == test_set.names
+    with pytest.raises(ValueError, match="validation"):
+        synthroad_segmentation_splits(16, 3, 2, splits=("validation",))
 
 
 def test_train_records_test_loss_curve():
@@ -369,15 +362,57 @@ def test_train_records_test_loss_curve():
     assert [round(h["step"]) for h in history if "eval_loss" in h] == [2, 4]
 
 
-def test_ablation_trains_with_its_rate_schedule(monkeypatch):
-    configs, real_train = [], task.train
+def test_study_train_config_is_the_old_one_field_by_field():
+    """The study's budget turns into exactly the TrainConfig the ablation built by hand
+    before ``study.Budget`` (so the regenerated files repeat the old runs bit for bit)."""
+    cfg = task.SegmentationStudy()
+    old = TrainConfig(max_steps=450, batch_size=1, lr=1e-2, optimizer="adam", lr_schedule="cosine",
+                      warmup_steps=round(0.05 * 450), final_lr_ratio=0.05, seed=2, progress=False, log_every=10)
+    new = cfg.train_config(2, log_every=10, progress=False)
+    assert dataclasses.asdict(new) == dataclasses.asdict(old)
+    assert (new.warmup_steps, new.betas, new.final_lr_ratio, new.log_every) == (22, (0.9, 0.999), 0.05, 10)
+    long = dataclasses.replace(cfg, steps=3000).train_config(0, log_every=10)
+    assert (long.max_steps, long.warmup_steps) == (3000, 150)
+
+
+def test_study_config_checks_its_models():
+    with pytest.raises(ValueError, match="yolov5n"):
+        task.SegmentationStudy(models=("unet", "yolov5n"))
+    assert task.SegmentationStudy(models=["unet"], seeds=[0], sizes=[16], threads=1).models == ("unet",)
+
+
+def _tiny_study(**changes):
+    return task.SegmentationStudy(models=("segnet",), seeds=(0, 1), sizes=(16,), train_frames=2, test_frames=1,
+                                  steps=4, threads=1, **changes)
+
+
+def test_study_runs_with_its_rate_schedule_and_resumes(monkeypatch, tmp_path):
+    """Interrupted during its second run, the study started again trains only that run."""
+    calls, real_train = [], task.train
+    interrupt = {"at": 2}
 
     def recording_train(name, train_set, test_set, config, **kwargs):
-        configs.append(config)
+        calls.append(config)
+        if len(calls) == interrupt["at"]:
+            raise KeyboardInterrupt  # killed during this run
         return real_train(name, train_set, test_set, config, **kwargs)
 
     monkeypatch.setattr(task, "train", recording_train)
-    run = task.SegmentationRun(models=("segnet",), seeds=(0,), sizes=(16,), train_frames=2, test_frames=1, steps=20)
-    task.run_ablation(run)
-    (config,) = configs
-    assert (config.batch_size, config.lr_schedule, config.warmup_steps, config.final_lr_ratio) == (1, "cosine", 1, 0.05)
+    out, cfg = tmp_path / "study.json", _tiny_study()
+    with pytest.raises(KeyboardInterrupt):
+        task.run_study(cfg, out)
+    first = study.load(out, study="segmentation")
+    assert [(r["model"], r["size"], r["seed"]) for r in first["runs"]] == [("segnet", 16, 0)]
+    assert (calls[0].batch_size, calls[0].lr_schedule, calls[0].warmup_steps, calls[0].final_lr_ratio) == \
+        (1, "cosine", 0, 0.05)
+    calls.clear()
+    interrupt["at"] = None
+    report = task.run_study(cfg, out)
+    assert [c.seed for c in calls] == [1]  # seed 0 was not trained again
+    assert [r["seed"] for r in report["runs"]] == [0, 1] and report["runs"][0] == first["runs"][0]
+    assert report["config"]["threads"] == 1 and report["common"]["classes"] == list(task.SEMANTIC_CLASSES)
+    summary = task.summarize(study.load(out, study="segmentation"))[("segnet", 16)]
+    assert summary["miou"].n == 2 and 0 <= summary["miou"].mean <= 1 and summary["miou"].std >= 0
+    assert set(summary) == {"miou", *task.SEMANTIC_CLASSES}
+    with pytest.raises(study.StudyError, match="steps"):  # another budget never mixes into the file
+        task.run_study(dataclasses.replace(cfg, steps=5), out)

@@ -9,7 +9,8 @@ from torch's global RNG, which the engine seeds and checkpoints, so a run and it
 see the same augmented batches.
 
 Sources, all as :class:`SegmentationDataset` held in memory at the training size:
-:func:`synthroad_segmentation` (SynthRoad frames), :func:`camvid_segmentation` (the bundled
+:func:`synthroad_segmentation` (SynthRoad frames; :func:`synthroad_segmentation_splits` is
+chapter 1's train/test recipe), :func:`camvid_segmentation` (the bundled
 CamVid subset or a full CamVid root, mapped to six classes) and
 :func:`folder_segmentation` (CamVid-, Cityscapes- or KITTI-semantics-format folders).
 """
@@ -32,7 +33,7 @@ from .paths import sample_path
 from .synthetic import SynthRoad
 
 __all__ = ["Augment", "SegmentationDataset", "camvid_segmentation", "folder_segmentation", "resize_pair",
-           "scale_image", "synthroad_segmentation"]
+           "scale_image", "synthroad_segmentation", "synthroad_segmentation_splits"]
 
 NUM_CLASSES = len(SEMANTIC_CLASSES)
 
@@ -169,6 +170,42 @@ def synthroad_segmentation(n: int, size: tuple[int, int] = (128, 128), seed: int
     frames = [synth.frame(i) for i in range(start, start + n)]
     return SegmentationDataset(np.stack([f.image for f in frames]), np.stack([f.semantic for f in frames]),
                                augment, [f"synthroad_{seed}_{f.index:06d}" for f in frames])
+
+
+#: The splits of :func:`synthroad_segmentation_splits`.
+SYNTHROAD_SPLITS = ("train", "test")
+
+
+def synthroad_segmentation_splits(size: int | tuple[int, int], n_train: int, n_test: int, seed: int = 0,
+                                  augment: Augment | bool | None = True, splits: tuple[str, ...] = SYNTHROAD_SPLITS
+                                  ) -> tuple[SegmentationDataset, ...]:
+    """Chapter 1's SynthRoad data (§3.1.1's 3 : 1 split of whole frames, e.g. 900 / 300):
+    frames ``0 .. n_train - 1`` of ``SynthRoad(seed)`` train, augmented; the next ``n_test``
+    frames test, unaugmented. The study, the ``segment`` command and notebook 01 all take
+    their frames from here.
+
+    Args:
+        size: the square side, or ``(H, W)``.
+        augment: ``True`` for the thesis' :class:`Augment`, an :class:`Augment` of one's own,
+            or ``False``/``None`` for none (the training split only).
+        splits: which splits to render, in order (a test set alone costs only its frames).
+
+    Returns:
+        One dataset per name in ``splits``.
+
+    Raises:
+        ValueError: an unknown split name or a non-positive frame count.
+    """
+    unknown = [s for s in splits if s not in SYNTHROAD_SPLITS]
+    if unknown:
+        raise ValueError(f"splits {unknown} unknown; choose from {SYNTHROAD_SPLITS}")
+    if n_train < 1 or n_test < 1:
+        raise ValueError(f"n_train={n_train}, n_test={n_test}: each split needs at least one frame")
+    hw = (size, size) if isinstance(size, int) else tuple(size)
+    train_augment = Augment() if augment is True else (augment or None)
+    ranges = {"train": (0, n_train, train_augment), "test": (n_train, n_test, None)}
+    return tuple(synthroad_segmentation(ranges[s][1], hw, seed=seed, start=ranges[s][0], augment=ranges[s][2])
+                 for s in splits)
 
 
 def camvid_segmentation(root: str | os.PathLike | None = None, split: str = "train",

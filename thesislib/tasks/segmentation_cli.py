@@ -1,103 +1,176 @@
-"""``python -m thesislib segment train|eval|ablation``: chapter 1 at full scale (§4.1.1, §4.2.1).
+"""``python -m thesislib segment train|eval|study``: chapter 1 at full scale (§4.1.1, §4.2.1).
 
-* ``train --data PATH [--format camvid|cityscapes|kitti] --model segcaps-pa --out runs/seg
-  [--config run.yaml] [key=value ...]``: trains with the engine; the thesis' settings are
-  the defaults (Adadelta, learning rate 1, batch 1, Table 4.1), ``key=value`` overrides any
-  ``TrainConfig`` field (``max_steps=30000``, ``resume=true``). Without ``--data`` it trains
-  on SynthRoad. Checkpoints and ``history.csv`` go to ``--out``.
-* ``eval --checkpoint runs/seg/ckpt-00030000.pt --data PATH``: per-class IoU and mIoU.
-* ``ablation --out results/segmentation_ablation.json``: every model × size × seed on
-  SynthRoad (the chapter's tables).
+Each verb is driven by one config (``--config run.yaml`` and ``key=value`` overrides;
+``--help`` lists the keys with their defaults)::
+
+    python -m thesislib segment train --out runs/seg model=segcaps-pa train.max_steps=30000
+    python -m thesislib segment train --data CamVid --out runs/seg format=camvid "size=[360, 480]"
+    python -m thesislib segment eval --checkpoint runs/seg/ckpt-00030000.pt
+    python -m thesislib segment study --out results/segmentation_ablation.json "sizes=[64]" threads=1
+
+* ``train`` (:class:`SegmentationTrainConfig`): trains ``model`` with the thesis' settings
+  by default (Adadelta, learning rate 1, batch 1, 30,000 steps: Table 4.1;
+  :class:`ThesisTrainConfig`) on ``--data`` in ``format``, or on SynthRoad without it.
+  Checkpoints and ``history.csv`` go to ``--out``.
+* ``eval`` (:class:`SegmentationEvalConfig`): per-class IoU and mIoU (Eq. 3.36) of the
+  checkpoint's model, rebuilt from the checkpoint alone (``models.load``).
+* ``study`` (``tasks.segmentation.SegmentationStudy``): every model × size × seed on
+  SynthRoad (the chapter's tables), resumable, into ``--out``.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from thesislib import models, utils
-from thesislib.checkpoint import load_checkpoint
-from thesislib.cli import add_config_arguments, parse_overrides
+from thesislib import models
+from thesislib.config import ConfigError, Verb, check_choice
 from thesislib.data.frame import SEMANTIC_CLASSES
-from thesislib.data.segmentation import FOLDER_FORMATS, Augment, folder_segmentation, synthroad_segmentation
+from thesislib.data.segmentation import FOLDER_FORMATS, Augment, folder_segmentation, synthroad_segmentation_splits
 from thesislib.engine import TrainConfig
 from thesislib.tasks import segmentation as task
 
-#: Table 4.1: Adadelta, initial learning rate 1, batch 1; a checkpoint every 500 steps.
-THESIS_DEFAULTS = ("optimizer=adadelta", "lr=1.0", "batch_size=1", "max_steps=30000")
+__all__ = ["VERBS", "SegmentationData", "SegmentationEvalConfig", "SegmentationTrainConfig", "ThesisTrainConfig"]
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=("train", "eval", "ablation"))
+@dataclass(frozen=True)
+class ThesisTrainConfig(TrainConfig):
+    """Table 4.1's training settings for chapter 1: Adadelta, initial learning rate 1, batch 1,
+    30,000 iterations; a checkpoint every 500 steps (the engine's default)."""
+
+    max_steps: int = 30000
+    batch_size: int = 1
+    lr: float = 1.0
+    optimizer: str = "adadelta"
+
+
+@dataclass(frozen=True)
+class SegmentationData:
+    """Where a verb's frames come from: a ``--data`` folder in ``format``
+    (``data.segmentation.folder_segmentation``), or without one SynthRoad, whose first
+    ``frames`` frames train and the next ``test_frames`` test (the thesis' 900 / 300 split
+    of 1,200 frames, §3.1.1; ``synthroad_segmentation_splits``).
+
+    Attributes:
+        format: the folder's layout (``camvid``, ``cityscapes``, ``kitti``).
+        size: ``(H, W)`` the frames are resized to (the thesis: 128 × 128).
+        frames, test_frames, data_seed: SynthRoad's splits and seed.
+    """
+
+    format: str = "camvid"
+    size: tuple[int, int] = (128, 128)
+    frames: int = 900
+    test_frames: int = 300
+    data_seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_choice("format", self.format, FOLDER_FORMATS, "a segmentation folder format")
+        if min(self.size) < 1 or self.frames < 1 or self.test_frames < 1:
+            raise ConfigError(f"size={list(self.size)}, frames={self.frames}, test_frames={self.test_frames}: "
+                              "each must be positive")
+
+    def dataset(self, root: Path | None, split: str, augment: Augment | None):
+        """The ``split`` (``train``/``test``, or a folder's split name) at ``size``."""
+        if root is None:
+            check_choice("split", split, ("train", "test"), "a SynthRoad split")
+            (data,) = synthroad_segmentation_splits(self.size, self.frames, self.test_frames, seed=self.data_seed,
+                                                    augment=augment, splits=(split,))
+            return data
+        if not Path(root).is_dir():
+            raise ConfigError(f"--data {root}: no such folder")
+        try:
+            return folder_segmentation(root, self.format, split, self.size, augment)
+        except FileNotFoundError as error:
+            raise ConfigError(f"--data {root} (format={self.format}, split={split}): {error}") from error
+
+
+@dataclass(frozen=True)
+class SegmentationTrainConfig(SegmentationData):
+    """``segment train``: one model, trained on ``split`` with the thesis' augmentations.
+
+    Attributes:
+        model: a chapter 1 model (``models.available(task="segmentation")``).
+        model_kwargs: overrides of the model's config (``models.create(model, **model_kwargs)``,
+            e.g. ``{base_channels: 8}``); the checkpoint stores the whole config.
+        split: the training split.
+        train: the engine's settings (Table 4.1's by default); ``--out`` sets its
+            ``checkpoint_dir`` (else ``runs/segment``).
+    """
+
+    model: str = "segcaps-pa"
+    model_kwargs: dict = field(default_factory=dict)
+    split: str = "train"
+    train: ThesisTrainConfig = field(default_factory=ThesisTrainConfig)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_choice("model", self.model, models.available(task="segmentation"), "a chapter 1 segmentation model")
+
+
+@dataclass(frozen=True)
+class SegmentationEvalConfig(SegmentationData):
+    """``segment eval --checkpoint C``: the checkpoint's model on ``split`` (the model comes
+    from the checkpoint, so there are no model keys)."""
+
+    split: str = "test"
+    batch_size: int = 8
+
+
+def _data_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", type=Path, default=None, help="dataset root; none: SynthRoad")
-    parser.add_argument("--format", default="camvid", choices=FOLDER_FORMATS)
-    parser.add_argument("--split", default=None, help="train: train; eval: test")
-    parser.add_argument("--model", default="segcaps-pa", choices=models.available())
-    parser.add_argument("--size", type=int, nargs=2, default=[128, 128], metavar=("H", "W"))
-    parser.add_argument("--checkpoint", type=Path, default=None, help="eval: a ckpt-*.pt file")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="train: checkpoint folder (runs/segment); ablation: results JSON")
-    parser.add_argument("--frames", type=int, default=900, help="SynthRoad training frames (thesis: 900 of 1,200)")
-    parser.add_argument("--models", nargs="+", default=list(task.MODELS), help="ablation: models")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="ablation: seeds")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[64, 128], help="ablation: square sizes")
-    parser.add_argument("--steps", type=int, default=450, help="ablation: steps per run")
-    parser.add_argument("--batch-size", type=int, default=1, help="ablation: batch size")
-    parser.add_argument("--optimizer", default="adam", help="ablation: optimiser")
-    parser.add_argument("--lr", type=float, default=1e-2, help="ablation: learning rate")
-    parser.add_argument("--lr-schedule", default="cosine", choices=("constant", "cosine"),
-                        help="ablation: constant, or warm-up over 5 %% of the steps then cosine to 5 %%")
-    parser.add_argument("--threads", type=int, default=None,
-                        help="ablation: CPU threads (default: OMP_NUM_THREADS, else 2; the results files record theirs)")
-    parser.add_argument("--train-frames", type=int, default=96, help="ablation: SynthRoad training frames")
-    parser.add_argument("--test-frames", type=int, default=32, help="ablation: SynthRoad test frames")
-    add_config_arguments(parser)
 
 
-def _dataset(args: argparse.Namespace, split: str, augment: Augment | None):
-    size = tuple(args.size)
-    if args.data is None:  # SynthRoad: frames [0, frames) train, the next third test
-        start, n = (0, args.frames) if split == "train" else (args.frames, max(args.frames // 3, 1))
-        return synthroad_segmentation(n, size, start=start, augment=augment)
-    return folder_segmentation(args.data, args.format, split, size, augment)
+def _train_arguments(parser: argparse.ArgumentParser) -> None:
+    _data_arguments(parser)
+    parser.add_argument("--out", type=Path, default=None, help="checkpoint folder (default: runs/segment)")
 
 
-def main(args: argparse.Namespace) -> int:
-    if args.action == "ablation":
-        utils.set_deterministic(True, threads=args.threads or utils.default_threads())
-        run = task.SegmentationRun(models=tuple(args.models), seeds=tuple(args.seeds), sizes=tuple(args.sizes),
-                                   train_frames=args.train_frames, test_frames=args.test_frames, steps=args.steps,
-                                   batch_size=args.batch_size, lr=args.lr, optimizer=args.optimizer,
-                                   lr_schedule=args.lr_schedule)
-        out = args.out or Path("results/segmentation_ablation.json")
-        report = task.run_ablation(run, out, progress=True)
-        for (name, size), s in task.summarise(report).items():
-            print(f"{name:>11} {size:>4}px  mIoU {s['miou_mean']:.3f} ± {s['miou_std']:.3f} ({s['seeds']} seeds)")
-        print(f"wrote {out}")
-        return 0
-    if args.action == "train":
-        out = args.out or Path("runs/segment")
-        config = parse_overrides(TrainConfig, args.config,
-                                 list(THESIS_DEFAULTS) + [f"checkpoint_dir={out}"] + list(args.overrides))
-        train_set = _dataset(args, args.split or "train", Augment())
-        model, history = task.train(args.model, train_set, None, config)
-        print(f"trained {args.model} for {config.max_steps} steps; last loss {history[-1]['loss']:.4f}; "
-              f"checkpoints in {out}")
-        return 0
-    if args.checkpoint is None:
-        raise SystemExit("eval needs --checkpoint runs/.../ckpt-<step>.pt")
-    state = load_checkpoint(args.checkpoint)
-    name = state.get("model_name") or args.model
-    config = state.get("model_config") or {}
-    model = models.create(name, **{k: v for k, v in config.items() if k in _fields(name)})
-    load_checkpoint(args.checkpoint, model, name)
-    scores = task.evaluate(model, _dataset(args, args.split or "test", None))
+def _eval_arguments(parser: argparse.ArgumentParser) -> None:
+    _data_arguments(parser)
+    parser.add_argument("--checkpoint", type=Path, required=True, help="a ckpt-*.pt file written by train")
+
+
+def _study_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("results/segmentation_ablation.json"),
+                        help="results file (default: results/segmentation_ablation.json)")
+
+
+def _train(cfg: SegmentationTrainConfig, args: argparse.Namespace) -> int:
+    out = args.out or Path(cfg.train.checkpoint_dir or "runs/segment")
+    config = dataclasses.replace(cfg.train, checkpoint_dir=str(out))
+    try:  # a bad model key is named before any frame is rendered
+        models.create(cfg.model, **cfg.model_kwargs)
+    except (TypeError, ValueError) as error:
+        raise ConfigError(f"model_kwargs={cfg.model_kwargs} do not fit {cfg.model}: {error}") from error
+    train_set = cfg.dataset(args.data, cfg.split, Augment())
+    _, history = task.train(cfg.model, train_set, None, config, **cfg.model_kwargs)
+    print(f"trained {cfg.model} for {config.max_steps} steps; last loss {history[-1]['loss']:.4f}; checkpoints in {out}")
+    return 0
+
+
+def _eval(cfg: SegmentationEvalConfig, args: argparse.Namespace) -> int:
+    model = models.load(args.checkpoint, task="segmentation")
+    scores = task.evaluate(model, cfg.dataset(args.data, cfg.split, None), batch_size=cfg.batch_size)
     for cls, iou in zip(SEMANTIC_CLASSES, scores["iou"]):
         print(f"{cls:>13}: {iou:.3f}")
     print(f"{'mIoU':>13}: {scores['miou']:.3f}")
     return 0
 
 
-def _fields(name: str) -> set[str]:
-    config = getattr(models.create(name), "config", None)
-    return {f.name for f in dataclasses.fields(config)} if dataclasses.is_dataclass(config) else set()
+def _study(cfg: task.SegmentationStudy, args: argparse.Namespace) -> int:
+    report = task.run_study(cfg, args.out, progress=True)
+    for (name, size), s in task.summarize(report).items():
+        print(f"{name:>17} {size:>4}px  mIoU {s['miou'].mean:.3f} ± {s['miou'].std:.3f} ({s['miou'].n} seeds)")
+    print(f"wrote {args.out}")
+    return 0
+
+
+#: The ``segment`` command's verbs (``thesislib.cli`` builds the parsers from them).
+VERBS = [
+    Verb("train", "train one model (Table 4.1's settings by default)", _train, SegmentationTrainConfig,
+         _train_arguments),
+    Verb("eval", "per-class IoU and mIoU of a checkpoint", _eval, SegmentationEvalConfig, _eval_arguments),
+    Verb("study", "every model x size x seed on SynthRoad, resumable (Tables 4.2, 4.3, 5.11)", _study,
+         task.SegmentationStudy, _study_arguments),
+]
