@@ -58,7 +58,6 @@ ABLATION_FILE = "../results/detection_ablation.json"
 
 # %%
 import dataclasses
-import json
 import os
 import tempfile
 import time
@@ -69,13 +68,14 @@ import torch
 from myst_nb import glue
 
 from thesislib import models, utils, viz
-from thesislib.data import SynthRoad, kitti, sample_path
-from thesislib.data.detection import DetectionDataset, collate_detection
+from thesislib.data import sample_path
+from thesislib.data.detection import DetectionDataset, collate_detection, kitti_moderate, synthroad_detection
 from thesislib.data.image_io import tensor_to_image
 from thesislib.losses.yolo import build_targets
 from thesislib.metrics import images_per_second, mean_average_precision
 from thesislib.tasks import detection as task
 from thesislib.tasks import detection_ablation as ablation
+from thesislib import study
 
 utils.seed_everything(SEED)
 utils.set_deterministic(True, threads=utils.default_threads())
@@ -168,14 +168,10 @@ for name in ("yolov5n", "yolov5s", "yolov5m"):
 
 # %%
 workdir = Path(tempfile.mkdtemp(prefix="thesislib_detect_"))
-moderate = dict(min_height=0.067 * SIZE[0], max_occlusion=1, max_truncation=0.3)
+moderate = kitti_moderate(SIZE[0])  # the filter of the paragraph above
 data_root = DATA or (os.environ.get("THESISLIB_KITTI_ROOT") if FULL else None)
-if data_root is None:
-    synth = SynthRoad(seed=SEED, size=SIZE)
-    synth.export_kitti(workdir / "train", N_TRAIN)
-    synth.export_kitti(workdir / "val", N_VAL, start=10**6)
-    train_set = DetectionDataset(workdir / "train", SIZE, flip=True, **moderate)
-    val_set = DetectionDataset(workdir / "val", SIZE, **moderate)
+if data_root is None:  # the chapter's recipe: training frames from 0, held-out ones far beyond
+    train_set, val_set = synthroad_detection(workdir, SIZE, N_TRAIN, N_VAL, seed=SEED)
 else:  # a real dataset: the last quarter of its frames is held out
     full = DetectionDataset(data_root, SIZE, **moderate)
     cut = len(full) * 3 // 4
@@ -363,28 +359,28 @@ for name, run in runs.items():
 # machine:
 #
 # ```
-# python -m thesislib detect ablation --out results/detection_ablation.json
+# python -m thesislib detect study --out results/detection_ablation.json
 # ```
 #
 # First, a two-step run of the same script proves it still works (its numbers mean nothing):
 
 # %%
-smoke = ablation.run_ablation(dataclasses.replace(ablation.AblationConfig(), variants=("-cbam-tr",), seeds=(0,),
-                                                  steps=2, batch_size=2, train_frames=4, val_frames=2,
-                                                  fps_iterations=1))
+smoke = ablation.run_study(dataclasses.replace(ablation.DetectionStudy(), variants=("-cbam-tr",), seeds=(0,),
+                                               steps=2, batch_size=2, train_frames=4, val_frames=2,
+                                               fps_iterations=1))
 print([(r["name"], r["params"]) for r in smoke["runs"]])
 
 # %%
 if not Path(ABLATION_FILE).exists():
     print(f"{ABLATION_FILE} has not been generated yet: run the command above, then re-execute this page.")
-report = json.loads(Path(ABLATION_FILE).read_text()) if Path(ABLATION_FILE).exists() else smoke
+report = study.load(ABLATION_FILE, study=ablation.STUDY) if Path(ABLATION_FILE).exists() else smoke
 cfg = report["config"]
 print("command:", report["command"])
 print(f"budget: {cfg['steps']} steps of batch {cfg['batch_size']}, {cfg['optimizer']} lr {cfg['lr']}, "
       f"yolov5{cfg['size_letter']} variants, {cfg['train_frames']} training / {cfg['val_frames']} held-out frames "
       f"of {cfg['image_size'][0]} x {cfg['image_size'][1]}, seeds {cfg['seeds']}")
 if report is not smoke:
-    print("machine:", report["environment"]["platform"], "| torch", report["environment"]["torch"])
+    print("machine:", report["provenance"]["platform"], "| torch", report["provenance"]["torch"])
 
 # %%
 rows = ablation.summary_rows(report)
