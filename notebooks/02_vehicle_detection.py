@@ -67,7 +67,7 @@ import numpy as np
 import torch
 from myst_nb import glue
 
-from thesislib import models, utils, viz
+from thesislib import models, study, utils, viz
 from thesislib.data import sample_path
 from thesislib.data.detection import DetectionDataset, collate_detection, kitti_moderate, synthroad_detection
 from thesislib.data.image_io import tensor_to_image
@@ -75,7 +75,6 @@ from thesislib.losses.yolo import build_targets
 from thesislib.metrics import images_per_second, mean_average_precision
 from thesislib.tasks import detection as task
 from thesislib.tasks import detection_ablation as ablation
-from thesislib import study
 
 utils.seed_everything(SEED)
 utils.set_deterministic(True, threads=utils.default_threads())
