@@ -186,7 +186,7 @@ def test_swin_depth_t_encoder_is_swin_t_and_decoder_as_thesis():
     assert utils.count_parameters(model.encoder) == 28_288_354 - 768 * 1000 - 1000 - 2 * 768
     ups = [m.out_channels for m in model.decoder.ups]
     assert ups == [512, 256, 128, 64] and model.decoder.head.kernel_size == (1, 1)
-    assert not model.cfg.skips  # the thesis' plain deconvolution stack is the default
+    assert not model.config.skips  # the thesis' plain deconvolution stack is the default
 
 
 @pytest.mark.parametrize("skips", [False, True])
@@ -195,7 +195,7 @@ def test_swin_depth_output_range_and_skips(skips):
     with torch.no_grad():
         y = model(torch.randn(2, 3, 96, 160) * 5)
     assert y.shape == (2, 1, 48, 80)
-    assert (y > 0).all() and (y <= model.cfg.max_depth).all()
+    assert (y > 0).all() and (y <= model.config.max_depth).all()
     decoder = ThesisDecoder([8, 16, 32, 64], (32, 16, 8, 4), skips=skips)
     assert decoder.convs[0].in_channels == (32 + 32 if skips else 32)
     assert decoder.convs[3].in_channels == 4  # no encoder level at stride 2
@@ -214,7 +214,7 @@ def test_thesis_decoder_layers_with_and_without_the_deconv_relu(deconv_relu):
         x = torch.relu(conv(torch.relu(x) if deconv_relu else x))
     with torch.no_grad():
         torch.testing.assert_close(decoder(features), decoder.head(x).detach())
-    assert models.create("swin-depth-n").cfg.deconv_relu  # every registered name keeps it
+    assert models.create("swin-depth-n").config.deconv_relu  # every registered name keeps it
     assert (utils.count_parameters(models.create("swin-depth-n", deconv_relu=False))
             == utils.count_parameters(models.create("swin-depth-n")))
 
@@ -245,14 +245,14 @@ def test_training_reduces_the_loss_and_evaluate_scores():
                                    train=task.ThesisTrainConfig(max_steps=6, batch_size=4, lr=2e-3, log_every=2,
                                                                 progress=False))
     model, history, _ = task.train(config, train_set)
-    assert model.cfg.skips and len(history) == 3
+    assert model.config.skips and len(history) == 3
     assert history[-1]["loss"] < history[0]["loss"]  # one batch, seen six times
     means, acc = task.evaluate(model, test_set)
     assert len(acc.per_image) == 2 and all(np.isfinite(v) for v in means.values())
 
 
 def test_decoder_variants_are_registered_names():
-    plain, skips, written = (models.create(n).cfg for n in
+    plain, skips, written = (models.create(n).config for n in
                              ("swin-depth-n", "swin-depth-n-skips", "swin-depth-n-skips-no-deconv-relu"))
     assert (plain.skips, skips.skips, written.skips) == (False, True, True)
     assert plain.deconv_relu and skips.deconv_relu and not written.deconv_relu

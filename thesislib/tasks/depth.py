@@ -82,7 +82,7 @@ def loss_fn(model: nn.Module, batch: dict[str, torch.Tensor], loss: str = "dense
         value = log_l1_loss(pred, batch["depth"], batch["mask"])
         return value, {}
     net = getattr(model, "module", model)
-    return densedepth_loss(pred, batch["depth"], batch["mask"], max_depth=net.cfg.max_depth)
+    return densedepth_loss(pred, batch["depth"], batch["mask"], max_depth=net.config.max_depth)
 
 
 @torch.no_grad()
@@ -140,31 +140,6 @@ def synthroad_splits(size: tuple[int, int], n_train: int, n_test: int, seed: int
     """Train and held-out SynthRoad frames (disjoint frame indices of one generator), each
     written in the KITTI layout and read back through the KITTI reader."""
     return synthroad_depth(size, n_train, seed=seed), synthroad_depth(size, n_test, start=n_train, seed=seed)
-
-
-def _register_variants_until_models_does() -> None:
-    # TRANSITION (issue 14): models/depth.py is to register the Swin decoder variants by name
-    # and tag its networks with tasks=("depth",); until it does, the chapter's names are made
-    # here, the same builders with the same options. Delete this once models/depth.py has them.
-    from dataclasses import replace
-
-    from thesislib.models import registry
-
-    for name in ("swin-depth-t", "swin-depth-n", "densedepth-169", "densedepth-n"):
-        info = registry.info(name)
-        if "depth" not in info.tasks:
-            registry._REGISTRY[name] = replace(info, tasks=("depth",))
-    for name, base, options in (("swin-depth-t-skips", "swin-depth-t", dict(skips=True)),
-                                ("swin-depth-n-skips", "swin-depth-n", dict(skips=True)),
-                                ("swin-depth-n-skips-no-deconv-relu", "swin-depth-n",
-                                 dict(skips=True, deconv_relu=False))):
-        if name not in registry.available():
-            registry.register(name, tasks=("depth",))(
-                functools.partial(lambda base, options, **overrides: models.create(base, **(options | overrides)),
-                                  base, options))
-
-
-_register_variants_until_models_does()
 
 
 #: The losses :func:`loss_fn` offers.
