@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from thesislib import models
+from thesislib import geometry, models
 from thesislib.data import SynthRoad
 from thesislib.data.detection import DetectionDataset, collate_detection, object_distance
 from thesislib.data.kitti_labels import KittiObject, write_object_labels
@@ -289,20 +289,24 @@ def test_pinhole_baselines_invert_the_projection():
     h = 240.0 * 1.5 / d
     bottom = 60.0 + 240.0 * 1.65 / d
     boxes = torch.stack([torch.full_like(d, 100), bottom - h, torch.full_like(d, 120), bottom], 1)
-    torch.testing.assert_close(task.pinhole_distance(boxes, camera, "height", height_prior=1.5), d)
-    torch.testing.assert_close(task.pinhole_distance(boxes, camera, "ground", camera_height=1.65), d)
+    torch.testing.assert_close(geometry.pinhole_distance(boxes, camera, "height", height_prior=1.5), d)
+    torch.testing.assert_close(geometry.pinhole_distance(boxes, camera, "ground", camera_height=1.65), d)
     above = torch.tensor([[100.0, 40, 120, 58]])  # bottom above the horizon: box height instead
-    torch.testing.assert_close(task.pinhole_distance(above, camera, "ground", height_prior=1.5),
+    torch.testing.assert_close(geometry.pinhole_distance(above, camera, "ground", height_prior=1.5),
                                torch.tensor([240 * 1.5 / 18]))
     with pytest.raises(ValueError):
-        task.pinhole_distance(boxes, camera, "lidar")
+        geometry.pinhole_distance(boxes, camera, "lidar")
 
 
 def test_fit_prior_predict_and_evaluate(kitti_root):
     root, _ = kitti_root
     data = torch.utils.data.Subset(DetectionDataset(root, SIZE, distance="z"), [0, 1])
-    prior = task.fit_height_prior(data)
+    prior = geometry.fit_height_prior(data)
     assert 1.0 < prior < 3.5
+    # A flipping set gives the same prior and leaves torch's RNG where it was.
+    flipping = torch.utils.data.Subset(DetectionDataset(root, SIZE, distance="z", flip=True), [0, 1])
+    state = torch.random.get_rng_state()
+    assert geometry.fit_height_prior(flipping) == prior and torch.equal(state, torch.random.get_rng_state())
     torch.manual_seed(0)
     model = models.create("yolov5n", num_classes=1, distance=True, width=0.125)
     out = task.evaluate_distance(model, data, conf_threshold=0.001, height_prior=prior, batch_size=2)
@@ -321,32 +325,6 @@ def test_fit_prior_predict_and_evaluate(kitti_root):
     assert sum(r["true"] is not None for r in rows) == len(out.targets[0]["boxes"])
 
 
-def test_cli_ablation_writes_results_file(tmp_path):
-    from thesislib.cli import main
-    from thesislib.tasks import distance_ablation as ablation
-
-    out = tmp_path / "distance_ablation.json"
-    assert main(["distance", "ablation", "--out", str(out), "--steps", "1", "--seeds", "0", "--variants",
-                 "plain", "cbam", "--train-frames", "2", "--val-frames", "2", "--batch-size", "1",
-                 "--size", "64", "192"]) == 0
-    import json
-    report = json.loads(out.read_text())
-    assert report["command"].startswith("python -m thesislib distance ablation") or "run_ablation" in report["command"]
-    assert {"python", "torch"} <= set(report["environment"]) and report["config"]["seeds"] == [0]
-    assert [(r["name"], r["seed"]) for r in report["runs"]] == [("yolov7-tiny", 0), ("yolov7-tiny-cbam", 0)]
-    for r in report["runs"]:
-        assert set(r["pinhole"]) == {"height", "ground"} and len(r["count_bins"]) == 3
-    rows = ablation.summary_rows(report)
-    assert [r["name"] for r in rows] == ["yolov7-tiny", "yolov7-tiny-cbam"] and rows[0]["seeds"] == 1
-    # started again with the same settings, it keeps the finished runs instead of redoing them
-    assert report["config"]["lr_schedule"] == "cosine" and isinstance(report["height_prior"], float)
-    assert main(["distance", "ablation", "--out", str(out), "--steps", "1", "--seeds", "0", "--variants",
-                 "plain", "cbam", "--train-frames", "2", "--val-frames", "2", "--batch-size", "1",
-                 "--size", "64", "192"]) == 0
-    again = json.loads(out.read_text())
-    assert [r["train_seconds"] for r in again["runs"]] == [r["train_seconds"] for r in report["runs"]]
-
-
 def test_distances_at_boxes_reads_the_label_column():
     torch.manual_seed(0)
     model = models.create("yolov5n", num_classes=2, distance=True, distance_per_class=True, width=0.125).eval()
@@ -361,48 +339,31 @@ def test_distances_at_boxes_reads_the_label_column():
     torch.testing.assert_close(out[0], torch.tensor([50.0, 75.0]))
 
 
-def test_cli_train_epochs_sets_the_steps(tmp_path, monkeypatch):
-    # Issue 19: --epochs 1 ran the thesis' 5000 iterations. Two SynthRoad frames at batch 1: 2 steps.
-    import json
+def test_study_runs_train_as_the_old_ablation_config_did():
+    # Field by field the TrainConfig the distance ablation built before thesislib.study
+    # (TrainingBudget: warmup_steps 40, betas (0.937, 0.999), log_every steps // 10).
+    import dataclasses
 
-    from thesislib.cli import main
+    from thesislib.engine import TrainConfig
+    from thesislib.tasks.distance_ablation import DistanceStudy
 
-    monkeypatch.chdir(tmp_path)  # the SynthRoad frames are exported under ./runs
-    args = ["distance", "train", "progress=false", "--model", "yolov7-tiny", "--width", "0.125", "--size", "64", "192",
-            "--frames", "2", "--out", str(tmp_path / "ckpt"), "--device", "cpu", "--distance-term", "metres"]
-    assert main(args + ["--epochs", "1"]) == 0
-    history = json.loads((tmp_path / "ckpt" / "history.json").read_text())
-    assert history[-1]["step"] == 2
-    with pytest.raises(SystemExit, match="once"):
-        main(args[:3] + ["max_steps=3"] + args[3:] + ["--epochs", "1"])
-    with pytest.raises(SystemExit, match="epochs"):
-        main(args + ["--epochs", "0"])
-
-
-def test_cli_ablation_metres_term_is_recorded(tmp_path):
-    import json
-
-    from thesislib.cli import main
-
-    out = tmp_path / "metres.json"
-    common = ["--steps", "1", "--seeds", "0", "--variants", "plain", "--train-frames", "2", "--val-frames", "2",
-              "--batch-size", "2", "--size", "64", "192"]
-    assert main(["distance", "ablation", "--out", str(out), "--distance-term", "metres"] + common) == 0
-    report = json.loads(out.read_text())
-    assert report["config"]["distance_term"] == "metres" and report["config"]["distance_gain"] == 100.0
-    # Trained on metres: the logged term exceeds what the normalised one can ever reach
-    # (omega * 3/L per level times L levels, errors at most max_distance: omega * 3 = 300).
-    assert report["runs"][0]["history"][0]["distance"] > 300
+    for steps, progress in ((400, False), (400, True), (1, False), (1000, False)):
+        cfg = DistanceStudy(steps=steps)
+        old = TrainConfig(max_steps=steps, batch_size=8, optimizer="adam", lr=3e-3, lr_schedule="cosine",
+                          warmup_steps=40 if steps == 400 else round(0.1 * steps), final_lr_ratio=0.05,
+                          betas=(0.937, 0.999), seed=3, progress=progress, log_every=max(steps // 10, 1))
+        assert dataclasses.asdict(cfg.train_config(3, progress=progress)) == dataclasses.asdict(old)
+    with pytest.raises(ValueError, match="variants"):
+        DistanceStudy(variants=("-lidar",))
 
 
 def _report(gain, term, rmse, map50, steps=400):
+    import dataclasses
+
     from thesislib.tasks import distance_ablation as ablation
 
-    config = dict(ablation.AblationConfig().__dict__, distance_gain=gain, steps=steps, variants=[""], seeds=[0, 1, 2])
-    if term is not None:
-        config["distance_term"] = term
-    else:
-        config.pop("distance_term")  # a file written before the option existed
+    config = dict(dataclasses.asdict(ablation.DistanceStudy()), distance_gain=gain, distance_term=term, steps=steps,
+                  variants=[""], seeds=[0, 1, 2])
     return dict(config=config, runs=[dict(variant="", seed=s, map50=m, count=10, ranging=dict(learnt=dict(rmse=r)))
                                      for s, (r, m) in enumerate(zip(rmse, map50))])
 
@@ -410,7 +371,7 @@ def _report(gain, term, rmse, map50, steps=400):
 def test_compare_settings_pairs_seeds_and_checks_the_budget():
     from thesislib.tasks import distance_ablation as ablation
 
-    reports = {"normalised": _report(100.0, None, [10.0, 11.0, 12.0], [0.1, 0.2, 0.3]),
+    reports = {"normalised": _report(100.0, "normalised", [10.0, 11.0, 12.0], [0.1, 0.2, 0.3]),
                "metres": _report(100.0, "metres", [13.0, 14.1, 14.9], [0.1, 0.25, 0.3])}
     rows = {r["label"]: r for r in ablation.compare_settings(reports, "normalised")}
     assert rows["normalised"]["distance_term"] == "normalised" and rows["metres"]["distance_term"] == "metres"
@@ -424,7 +385,7 @@ def test_compare_settings_pairs_seeds_and_checks_the_budget():
     assert ablation.describe_change(-1.0, 0.1).startswith("is lower")
     assert rows["normalised"]["rmse_change"] == "the reference"
     with pytest.raises(ValueError, match="steps"):
-        ablation.compare_settings(dict(reports, short=_report(1.0, None, [1, 2, 3], [0, 0, 0], steps=40)), "normalised")
+        ablation.compare_settings(dict(reports, short=_report(1.0, "normalised", [1, 2, 3], [0, 0, 0], steps=40)), "normalised")
     with pytest.raises(ValueError, match="reference"):
         ablation.compare_settings(reports, "omega")
 

@@ -22,7 +22,7 @@ from pathlib import Path
 from thesislib import study, utils
 from thesislib.data.detection import DetectionDataset, synthroad_detection
 from thesislib.geometry import fit_height_prior
-from thesislib.losses.yolo import YOLOLossConfig
+from thesislib.losses.yolo import DISTANCE_TERMS, YOLOLossConfig
 from thesislib.tasks.distance import evaluate_distance, train_distance
 
 __all__ = ["STUDY", "DistanceStudy", "THESIS_TABLE_4_9", "THESIS_TABLE_5_4", "THESIS_TABLE_5_6", "VARIANTS",
@@ -88,6 +88,8 @@ class DistanceStudy(study.Budget):
         unknown = [v for v in self.variants if v not in VARIANTS]
         if unknown:
             raise ValueError(f"variants {unknown} are not suffixes of {list(VARIANTS)}")
+        if self.distance_term not in DISTANCE_TERMS:
+            raise ValueError(f"distance_term must be one of {DISTANCE_TERMS}, got {self.distance_term!r}")
 
 
 def _datasets(cfg: DistanceStudy, folder: Path) -> tuple[DetectionDataset, DetectionDataset, float]:
@@ -118,7 +120,7 @@ def run_study(cfg: DistanceStudy = DistanceStudy(), out: str | Path | None = Non
         protocol (matched detections), ``ranging`` the ranging at the ground-truth boxes
         (``tasks.distance`` module docstring).
     """
-    loss_cfg = YOLOLossConfig(distance=cfg.distance_gain, distance_term=cfg.distance_term)  # checks the term
+    loss_cfg = YOLOLossConfig(distance=cfg.distance_gain, distance_term=cfg.distance_term)
     report = study.Report(STUDY, cfg, out, key=("variant", "seed"), command=command)
     with tempfile.TemporaryDirectory() as tmp:
         train_set, val_set, prior = _datasets(cfg, Path(tmp))
@@ -247,7 +249,8 @@ def compare_settings(reports: dict[str, dict], reference: str, variant: str = ""
             diff = sorted(k for k in budget(report).keys() | budget(reports[reference]).keys()
                           if budget(report).get(k) != budget(reports[reference]).get(k))
             raise ValueError(f"{label!r} was trained at another budget than {reference!r}: {diff} differ")
-        mine = [_measures(r, label=label) for r in report["runs"] if r["variant"] == variant]
+        mine = [dict(label=label, seed=r["seed"], rmse=r["ranging"]["learnt"]["rmse"], map50=r["map50"],
+                     count=r["count"]) for r in report["runs"] if r["variant"] == variant]
         if not mine:
             raise ValueError(f"{label!r} has no run of variant {variant!r}")
         flat += mine

@@ -37,6 +37,7 @@ from thesislib.data.detection import DISTANCE_KINDS, DetectionDataset, kitti_mod
 from thesislib.engine import TrainConfig
 from thesislib.geometry import fit_height_prior
 from thesislib.losses.yolo import YOLOLossConfig
+from thesislib.study import StudyError
 from thesislib.tasks import distance as task
 from thesislib.tasks.distance_ablation import DistanceStudy, run_study, summary_rows
 
@@ -190,7 +191,10 @@ def _eval(cfg: DistanceEvalConfig, args: argparse.Namespace) -> int:
 
 
 def _study(cfg: DistanceStudy, args: argparse.Namespace) -> int:
-    report = run_study(cfg, out=args.out or "results/distance_ablation.json", progress=True)
+    try:
+        report = run_study(cfg, out=args.out or "results/distance_ablation.json", progress=True)
+    except StudyError as error:  # --out holds another study or config: named, nothing overwritten
+        raise ConfigError(str(error)) from error
     for row in summary_rows(report):
         print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()})
     return 0
