@@ -70,3 +70,23 @@ def test_python_m_thesislib_info_runs():
     info = json.loads(result.stdout)
     assert {"thesislib", "torch", "numpy", "python", "models"} <= info.keys()
     assert isinstance(info["models"], list)
+
+
+def test_nested_config_keeps_its_default_instance_and_takes_dotted_keys(tmp_path):
+    from dataclasses import dataclass, field
+
+    from thesislib.config import describe
+
+    @dataclass(frozen=True)
+    class Run:
+        model: str = "m"
+        train: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1.0, optimizer="adadelta"))
+
+    run = parse_overrides(Run, overrides=["train.max_steps=5"])
+    assert (run.train.lr, run.train.optimizer, run.train.max_steps) == (1.0, "adadelta", 5)
+    path = tmp_path / "run.yaml"
+    path.write_text("train:\n  batch_size: 2\n")
+    assert parse_overrides(Run, path).train.optimizer == "adadelta"
+    assert "train.lr (float) = 1.0" in describe(Run)
+    with pytest.raises(ConfigError, match=r"unknown TrainConfig key\(s\) train\.max_step;"):
+        parse_overrides(Run, overrides=["train.max_step=5"])

@@ -32,8 +32,9 @@ class ConfigError(ValueError):
     """A config file, override, model name or checkpoint that does not fit the command."""
 
 
-def _coerce(name: str, value: Any, hint: Any) -> Any:
-    """``value`` converted to the annotation ``hint`` where that is lossless, else an error."""
+def _coerce(name: str, value: Any, hint: Any, base: Any = None) -> Any:
+    """``value`` converted to the annotation ``hint`` where that is lossless, else an error;
+    a mapping for a nested dataclass overrides ``base``, the field's default instance."""
     origin, args = typing.get_origin(hint), typing.get_args(hint)
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
@@ -57,7 +58,7 @@ def _coerce(name: str, value: Any, hint: Any) -> Any:
         if isinstance(value, hint):
             return value
         if isinstance(value, dict):
-            return _build(hint, value, prefix=f"{name}.")
+            return _build(hint, value, prefix=f"{name}.", base=base)
     elif hint is bool:
         if isinstance(value, bool):
             return value
@@ -79,15 +80,32 @@ def _coerce(name: str, value: Any, hint: Any) -> Any:
     raise ConfigError(f"{name}={value!r}: expected {getattr(hint, '__name__', hint)}")
 
 
-def _build(config_cls: type[T], values: dict, prefix: str = "") -> T:
+def _default(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return dataclasses.MISSING
+
+
+def _build(config_cls: type[T], values: dict, prefix: str = "", base: Any = None) -> T:
+    """``config_cls`` from ``values``; fields not in ``values`` keep ``base``'s (an instance)
+    or else the class defaults."""
     hints = typing.get_type_hints(config_cls)
-    valid = [f.name for f in dataclasses.fields(config_cls) if f.init]
-    unknown = [k for k in values if k not in valid]
+    fields = {f.name: f for f in dataclasses.fields(config_cls) if f.init}
+    unknown = [k for k in values if k not in fields]
     if unknown:
         raise ConfigError(f"unknown {config_cls.__name__} key(s) {', '.join(prefix + str(k) for k in unknown)}; "
-                          f"valid keys: {', '.join(prefix + k for k in valid)}")
+                          f"valid keys: {', '.join(prefix + k for k in fields)}")
+
+    def current(k: str) -> Any:
+        return getattr(base, k) if base is not None else _default(fields[k])
+
     try:
-        return config_cls(**{k: _coerce(prefix + k, v, hints[k]) for k, v in values.items()})
+        parsed = {k: _coerce(prefix + k, v, hints[k], base=current(k)) for k, v in values.items()}
+        if base is not None:
+            return dataclasses.replace(base, **parsed)
+        return config_cls(**parsed)
     except ConfigError:
         raise
     except (TypeError, ValueError) as error:  # the config's own validation
@@ -142,24 +160,21 @@ def _type_name(hint: Any) -> str:
     return getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
 
 
-def describe(config_cls: type, prefix: str = "") -> str:
-    """One line per field of ``config_cls``: ``key (type) = default``, nested fields dotted."""
+def describe(config_cls: type, prefix: str = "", instance: Any = None) -> str:
+    """One line per field of ``config_cls``: ``key (type) = default``, nested fields dotted
+    (with the values of the field's default instance)."""
     hints = typing.get_type_hints(config_cls)
     lines = []
     for f in dataclasses.fields(config_cls):
         if not f.init:
             continue
         hint = hints[f.name]
-        if dataclasses.is_dataclass(hint) and isinstance(hint, type):
-            lines.append(describe(hint, prefix=f"{prefix}{f.name}."))
+        default = getattr(instance, f.name) if instance is not None else _default(f)
+        if dataclasses.is_dataclass(hint) and isinstance(hint, type) and default is not dataclasses.MISSING:
+            lines.append(describe(hint, prefix=f"{prefix}{f.name}.", instance=default))
             continue
-        if f.default is not dataclasses.MISSING:
-            default = f.default
-        elif f.default_factory is not dataclasses.MISSING:
-            default = f.default_factory()
-        else:
-            default = "(required)"
-        lines.append(f"  {prefix}{f.name} ({_type_name(hint)}) = {default!r}")
+        shown = "(required)" if default is dataclasses.MISSING else repr(default)
+        lines.append(f"  {prefix}{f.name} ({_type_name(hint)}) = {shown}")
     return "\n".join(lines)
 
 

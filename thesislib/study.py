@@ -29,6 +29,7 @@ from typing import Any, Iterable, NamedTuple
 
 from thesislib import utils
 from thesislib.checkpoint import atomic_write
+from thesislib.config import ConfigError
 from thesislib.engine import TrainConfig
 
 __all__ = ["FORMAT", "SPREAD_FACTOR", "TOP_LEVEL_KEYS", "Budget", "Gap", "Report", "Spread", "StudyError",
@@ -44,8 +45,9 @@ TOP_LEVEL_KEYS = ("study", "format", "command", "config", "provenance", "common"
 SPREAD_FACTOR = 2.0
 
 
-class StudyError(ValueError):
-    """A results file that is not one, or one written by another study or config."""
+class StudyError(ConfigError):
+    """A results file that is not one, or one written by another study or config (the CLI
+    reports it as it reports a bad config: one line naming the file)."""
 
 
 # --------------------------------------------------------------------------------- budget
