@@ -36,7 +36,7 @@
 # * train a small YOLOv7 with distances on SynthRoad frames read back through the KITTI
 #   reader, score it by RMSE per distance range and per scene, and compare it with the
 #   classical pinhole-geometry estimate that a learnt model must beat;
-# * read the Tables 4.9/4.10/5.6 analogue, with spreads over seeds, from the ablation script.
+# * read the Tables 4.9/4.10/5.6 analogue, with spreads over seeds, from the distance study.
 
 # %% tags=["parameters"]
 # Parameters: the defaults train a CPU-sized YOLOv7-tiny on SynthRoad in a couple of minutes.
@@ -66,7 +66,6 @@ METRES_FILE = "../results/distance_ablation_metres.json"  # Eq. 3.35 in metres, 
 
 # %%
 import dataclasses
-import json
 import os
 import tempfile
 import time
@@ -76,9 +75,9 @@ import numpy as np
 import torch
 from myst_nb import glue
 
-from thesislib import models, utils, viz
-from thesislib.data import SynthRoad, sample_path
-from thesislib.data.detection import DetectionDataset, collate_detection
+from thesislib import geometry, models, study, utils, viz
+from thesislib.data import sample_path
+from thesislib.data.detection import DetectionDataset, collate_detection, kitti_moderate, synthroad_detection
 from thesislib.data.image_io import tensor_to_image
 from thesislib.losses.yolo import DISTANCE_TERMS, YOLOLoss, YOLOLossConfig
 from thesislib.tasks import distance as task
@@ -124,7 +123,7 @@ with torch.no_grad():
     before = torch.cat([o.flatten() for o in check(x)])
     after = torch.cat([o.flatten() for o in check.fuse()(x)])
 rel = float((after - before).abs().max() / before.abs().max())
-print(f"yolov7 (width 0.25): {sum(isinstance(m, models.common.RepConv) for m in check.modules())} RepConvs fused; "
+print(f"yolov7 (width 0.25): {sum(isinstance(m, models.yolov7_blocks.RepConv) for m in check.modules())} RepConvs fused; "
       f"largest output change relative to the largest output below 1e-4: {rel < 1e-4}")
 assert rel < 1e-4
 
@@ -170,7 +169,7 @@ glue("dist_t54_flops", flops_verdict, display=False)
 #
 # $$d = d_{\max}\,\sigma(t_d),\qquad d_{\max} = 100\ \text{m}$$
 #
-# (`models.yolov5.decode_distance`, the one place that decodes it): a bounded output whose
+# (`models.yolo_head.decode_distance`, the one place that decodes it): a bounded output whose
 # gradient is finite for any logit; at initialisation every anchor says $d_{\max}/2$. The
 # thesis does not say how its network outputs $d$. The per-anchor vector grows by 1, or by the
 # number of classes:
@@ -196,16 +195,12 @@ for kwargs in ({}, {"distance": True}, {"num_classes": 3, "distance": True, "dis
 
 # %%
 workdir = Path(tempfile.mkdtemp(prefix="thesislib_distance_"))
-moderate = dict(min_height=0.067 * SIZE[0], max_occlusion=1, max_truncation=0.3, distance="z",
-                max_distance=MAX_DISTANCE)
+ranging = dict(distance="z", max_distance=MAX_DISTANCE)  # forward distances within the head's range
+moderate = dict(kitti_moderate(SIZE[0]), **ranging)
 data_root = DATA or (os.environ.get("THESISLIB_KITTI_ROOT") if FULL else None)
-if data_root is None:
-    synth = SynthRoad(seed=SEED, size=SIZE)
-    synth.export_kitti(workdir / "train", N_TRAIN)
-    synth.export_kitti(workdir / "val", N_VAL, start=10**6)  # scenes never trained on
-    train_set = DetectionDataset(workdir / "train", SIZE, flip=True, **moderate)
-    fit_set = DetectionDataset(workdir / "train", SIZE, **moderate)
-    val_set = DetectionDataset(workdir / "val", SIZE, **moderate)
+if data_root is None:  # the detection chapters' recipe: held-out frames are scenes never trained on
+    train_set, val_set = synthroad_detection(workdir, SIZE, N_TRAIN, N_VAL, seed=SEED, **ranging)
+    fit_set = DetectionDataset(workdir / "train", SIZE, **moderate)  # the training frames, unflipped
 else:  # a real dataset: a 7:3 split in file order
     full = DetectionDataset(data_root, SIZE, **moderate)
     cut = len(full) * 7 // 10
@@ -233,7 +228,7 @@ _ = viz.distance_histogram({k: v[np.isfinite(v)] for k, v in dist.items()})
 # exactly the same vehicles as the learnt distances.
 
 # %%
-height_prior = task.fit_height_prior(fit_set)
+height_prior = geometry.fit_height_prior(fit_set)
 print(f"fitted height prior H = {height_prior:.2f} m (KITTI's mean car is 1.53 m tall, a van 2.10 m, a truck 3.10 m)")
 
 # %% [markdown]
@@ -355,7 +350,7 @@ if not FULL and DISTANCE_TERM == "normalised":
     utils.assert_bound("learnt ranging relative error at the true boxes", result.ranging["learnt"]["rel"], upper=0.195)
 
 # %% tags=["nbval-ignore-output"]
-beats = {m: result.ranging["learnt"]["rmse"] < result.ranging[f"pinhole_{m}"]["rmse"] for m in task.BASELINES}
+beats = {m: result.ranging["learnt"]["rmse"] < result.ranging[f"pinhole_{m}"]["rmse"] for m in geometry.BASELINES}
 for m, won in beats.items():
     glue(f"dist_vs_{m}", "beats" if won else "does not beat", display=False)
     print(f"at the true boxes the learnt RMSE {'beats' if won else 'does not beat'} the {m} baseline's")
@@ -397,8 +392,8 @@ cell = lambda v: "-" if v is None else f"{v:.1f}"  # noqa: E731
 for i in scenes:
     item, target = val_set[i], result.targets[i]
     learnt = task.distances_at_boxes(run.model, item["image"][None], [item["boxes"]])[0]
-    at_boxes = {"learnt": learnt, "pinhole": task.pinhole_distance(item["boxes"], item["camera"], "height",
-                                                                   height_prior)}
+    at_boxes = {"learnt": learnt, "pinhole": geometry.pinhole_distance(item["boxes"], item["camera"], "height",
+                                                                       height_prior)}
     rows = task.per_object_rows(result.predictions[i], target, keys=("distances",), at_boxes=at_boxes)
     print(f"scene {target['name']}:  {'true':>6}{'learnt':>9}{'pinhole':>9}{'detected':>10}")
     for k, r in enumerate(rows, 1):
@@ -441,38 +436,31 @@ for key in ("learnt", "pinhole_height", "pinhole_ground"):
 # ## Tables 4.9, 4.10 and 5.6: the variants at an equal budget
 #
 # Training YOLOv7, -CBAM and -CBAM-Transformer for several seeds does not fit in this
-# notebook, so a script does it and writes `results/distance_ablation.json` with the exact
-# command, seeds, versions and machine:
+# notebook, so the distance study (`tasks.distance_ablation`, through `thesislib.study`) does it
+# and writes `results/distance_ablation.json` with the exact command, seeds, versions, machine
+# and the code that produced it:
 #
 # ```
-# python -m thesislib distance ablation --out results/distance_ablation.json --seeds 0 1 2
+# python -m thesislib distance study --out results/distance_ablation.json 'seeds=[0, 1, 2]'
 # ```
 #
-# First, a two-step run of the same script proves it still works (its numbers mean nothing):
+# First, a two-step run of the same study proves it still works (its numbers mean nothing):
 
 # %%
-smoke = ablation.run_ablation(dataclasses.replace(ablation.AblationConfig(), variants=("-cbam-tr",), seeds=(0,),
-                                                  steps=2, batch_size=2, train_frames=4, val_frames=2))
+smoke = ablation.run_study(ablation.DistanceStudy(variants=("-cbam-tr",), seeds=(0,), steps=2, batch_size=2,
+                                                  train_frames=4, val_frames=2))
 print([(r["name"], r["params"]) for r in smoke["runs"]])
 
 
 # %%
-def read_results(path: str) -> dict:
-    """A results file written by the ablation script; a missing one stops the page."""
-    if not Path(path).exists():
-        raise FileNotFoundError(f"{path} has not been generated: run the command shown above it, then "
-                                "re-execute this page")
-    return json.loads(Path(path).read_text())
-
-
-report = read_results(ABLATION_FILE)
+report = study.load(ABLATION_FILE, study=ablation.STUDY)  # a missing file stops the page
 cfg = report["config"]
 print("command:", report["command"])
 print(f"budget: {cfg['steps']} steps of batch {cfg['batch_size']}, {cfg['optimizer']} lr {cfg['lr']}, "
       f"{cfg['base']} variants at width {cfg['width']}, {cfg['train_frames']} training / {cfg['val_frames']} "
       f"held-out frames of {cfg['image_size'][0]} x {cfg['image_size'][1]}, seeds {cfg['seeds']}; distance term "
-      f"{cfg.get('distance_term', 'normalised')}, omega {cfg['distance_gain']}")
-print("machine:", report["environment"]["platform"], "| torch", report["environment"]["torch"])
+      f"{cfg['distance_term']}, omega {cfg['distance_gain']}")
+print("machine:", report["provenance"]["platform"], "| torch", report["provenance"]["torch"])
 
 # %%
 print("thesis: Table 4.9 column RMSE; Table 5.6 columns 0-10m, 10-20m, >20m, Average (m)")
@@ -537,12 +525,12 @@ for key, gain in (("cbam_4_9", t49["YOLOv7"] - t49["YOLOv7-CBAM"]),
 # The loss terms at initialisation above put the distance term far above the box and
 # objectness terms in either form (the ratios there), and at the end of this page's training the distance term
 # {glue:text}`dist_largest_end` (printed with the training). Plain YOLOv7-tiny trained by the
-# same script with the same seeds and budget, under three settings, separates the weight from
+# same study with the same seeds and budget, under three settings, separates the weight from
 # the form: the plain rows of the file above (normalised, $\omega = 100$), and two more files,
 #
 # ```
-# python -m thesislib distance ablation --variants plain --gain 1 --seeds 0 1 2 --out results/distance_ablation_gain1.json
-# python -m thesislib distance ablation --variants plain --distance-term metres --seeds 0 1 2 --out results/distance_ablation_metres.json
+# python -m thesislib distance study --out results/distance_ablation_gain1.json 'variants=[""]' distance_gain=1 'seeds=[0, 1, 2]'
+# python -m thesislib distance study --out results/distance_ablation_metres.json 'variants=[""]' distance_term=metres 'seeds=[0, 1, 2]'
 # ```
 #
 # normalised with $\omega = 1$, and Eq. 3.35 as the thesis writes it (metres, $\omega = 100$).
@@ -553,7 +541,7 @@ for key, gain in (("cbam_4_9", t49["YOLOv7"] - t49["YOLOv7-CBAM"]),
 SETTINGS = {"normalised, omega 100": (ABLATION_FILE, "normalised", 100.0),
             "normalised, omega 1": (GAIN1_FILE, "normalised", 1.0),
             "metres, omega 100": (METRES_FILE, "metres", 100.0)}
-setting_reports = {label: read_results(path) for label, (path, _, _) in SETTINGS.items()}
+setting_reports = {label: study.load(path, study=ablation.STUDY) for label, (path, _, _) in SETTINGS.items()}
 setting_rows = ablation.compare_settings(setting_reports, reference="normalised, omega 100")
 print(f"{'setting':<24}{'ranging RMSE (m)':>17}{'vs first':>17}{'mAP@0.5':>16}{'vs first':>18}{'matched':>9}")
 for r in setting_rows:
@@ -583,8 +571,8 @@ glue("dist_metres_default", ("trains worse at this budget, on " + " and ".join(w
 # KITTI at the thesis' {glue:text}`dist_thesis_steps` iterations, which we did not run. The
 # literal term {glue:text}`dist_metres_default`; the library's default and this page's
 # setting stay the normalised term with the thesis' $\omega$, a departure named here and in
-# `losses.yolo` (the page's bounds were measured with it), and `DISTANCE_TERM = "metres"` or
-# `--distance-term metres` trains the thesis' form.
+# `losses.yolo` (the page's bounds were measured with it); `DISTANCE_TERM = "metres"` (this page),
+# `distance_term=metres` (the study) or `loss.distance_term=metres` (`distance train`) trains the thesis' form.
 
 # %% [markdown]
 # ## Results beside the thesis
