@@ -7,6 +7,7 @@ import yaml
 
 from thesislib import models
 from thesislib.checkpoint import save_checkpoint
+from thesislib.data import SynthRoad
 from thesislib.cli import main
 from thesislib.tasks.detection import THESIS_TRAIN
 from thesislib.tasks.detection_cli import DetectionTrainConfig
@@ -32,6 +33,13 @@ def test_train_writes_a_checkpoint_and_its_config(trained):
     assert saved["train"]["checkpoint_dir"] == str(trained / "run")
 
 
+def test_epochs_count_passes_over_the_training_frames(trained):
+    out = trained / "epochs"
+    assert main(["detect", "train", "--config", str(trained / "tiny.yaml"), "--out", str(out), "epochs=1",
+                 "train.max_steps=1000"]) == 0  # the class default: epochs decides
+    assert [p.name for p in out.glob("ckpt-*.pt")] == ["ckpt-00000002.pt"]  # 4 frames // batch 2
+
+
 def test_eval_needs_only_the_checkpoint(trained, capsys):
     capsys.readouterr()
     assert main(["detect", "eval", "--checkpoint", str(trained / "run" / "ckpt-00000002.pt"),
@@ -39,6 +47,17 @@ def test_eval_needs_only_the_checkpoint(trained, capsys):
     result = json.loads(capsys.readouterr().out)
     assert result["images"] == TINY["val_frames"]  # the run's held-out frames, read from its config
     assert {"map50", "map50_95", "precision", "recall", "fps_batch1"} <= result.keys()
+
+
+def test_eval_on_a_kitti_folder(trained, tmp_path, capsys):
+    SynthRoad(seed=5, size=(64, 192)).export_kitti(tmp_path / "kitti", 3)
+    capsys.readouterr()
+    assert main(["detect", "eval", "--checkpoint", str(trained / "run" / "ckpt-00000002.pt"),
+                 "--data", str(tmp_path / "kitti"), "fps_iterations=1"]) == 0
+    assert json.loads(capsys.readouterr().out)["images"] == 3
+    error = _refused(["detect", "eval", "--checkpoint", str(trained / "run" / "ckpt-00000002.pt"),
+                      "--data", str(tmp_path / "nowhere")], capsys)
+    assert "nowhere: no such folder" in error
 
 
 def test_the_defaults_are_the_thesis_settings():
