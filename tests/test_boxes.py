@@ -2,7 +2,10 @@
 import pytest
 import torch
 
-from thesislib.ops import batched_nms, box_iou, box_iou_pairwise, cxcywh_to_xyxy, nms, non_max_suppression
+import numpy as np
+
+from thesislib.ops import (batched_nms, box_iou, box_iou_pairwise, box_iou_xywh, cxcywh_to_xyxy, greedy_match, nms,
+                           non_max_suppression, xywh_to_xyxy)
 
 tv = pytest.importorskip("torchvision.ops")
 
@@ -60,3 +63,27 @@ def test_non_max_suppression_output():
     assert out["labels"].tolist() == [0, 1]
     torch.testing.assert_close(out["boxes"][0], cxcywh_to_xyxy(cxcywh[0]))
     torch.testing.assert_close(out["scores"], torch.tensor([0.9, 0.7]))
+
+
+def test_exact_iou_and_empty_boxes():
+    a = torch.tensor([[0.0, 0.0, 2.0, 1.0]], dtype=torch.float64)
+    b = torch.tensor([[1.0, 0.0, 3.0, 1.0]], dtype=torch.float64)
+    assert box_iou_pairwise(a, b, eps=0.0).item() == 1 / 3  # the exact ratio, no eps
+    assert box_iou_pairwise(a, a, eps=0.0).item() == 1.0
+    empty = torch.zeros(1, 4, dtype=torch.float64)
+    assert box_iou(empty, empty, eps=0.0).item() == 0.0  # 0 / 0 -> 0, not NaN
+    xywh = np.array([[10.0, 20.0, 4.0, 8.0], [0.0, 0.0, 0.0, 0.0]])
+    assert xywh_to_xyxy(torch.from_numpy(xywh))[0].tolist() == [10.0, 20.0, 14.0, 28.0]
+    ious = box_iou_xywh(xywh, xywh)
+    assert ious.dtype == np.float64 and ious.tolist() == [[1.0, 0.0], [0.0, 0.0]]
+
+
+def test_greedy_match_is_cocos_rule():
+    iou = torch.tensor([[0.6, 0.9, 0.0],    # best detection first: takes column 1
+                        [0.7, 0.8, 0.0],    # column 1 taken: takes 0 at 0.5, nothing at 0.75
+                        [0.55, 0.0, 0.4]])  # all left below 0.5 except column 0, taken at 0.5
+    assert greedy_match(iou, 0.5).tolist() == [1, 0, -1]
+    assert greedy_match(iou, torch.tensor([0.5, 0.75])).tolist() == [[1, 0, -1], [1, -1, -1]]
+    assert greedy_match(torch.tensor([[0.5, 0.5]]), 0.5).tolist() == [0]  # ties: the lower column
+    assert greedy_match(torch.zeros(2, 0), 0.5).tolist() == [-1, -1]
+    assert greedy_match(torch.zeros(0, 3), [0.5, 0.6]).shape == (2, 0)

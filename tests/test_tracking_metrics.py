@@ -10,7 +10,7 @@ import torchvision
 
 from thesislib.data import mot, sample_path
 from thesislib.metrics import clear_mot
-from thesislib.metrics.tracking import box_iou_xywh
+from thesislib.ops.boxes import box_iou_xywh
 
 EXPECTED = json.loads(sample_path("mot_motmetrics", "expected_metrics.json").read_text())
 KEYS = {"IDF1": "idf1", "IDP": "idp", "IDR": "idr", "recall": "recall", "precision": "precision",

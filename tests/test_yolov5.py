@@ -10,7 +10,8 @@ from thesislib import models, utils
 from thesislib.losses import YOLOLoss, YOLOLossConfig, build_targets
 from thesislib.models.attention import CBAM, CoordAttention, SqueezeExcite, get_attn
 from thesislib.models.swin import SwinStage
-from thesislib.models.yolov5 import ANCHORS, decode
+from thesislib.models.yolo_head import YOLOV5_ANCHORS as ANCHORS
+from thesislib.models.yolo_head import decode
 
 
 @pytest.mark.parametrize("name,expected", [("yolov5s", 7_276_605), ("yolov5m", 21_375_645)])

@@ -10,9 +10,9 @@ import torch.nn as nn
 from thesislib import models, utils
 from thesislib.losses import YOLOLoss
 from thesislib.models.attention import get_attn
-from thesislib.models.common import ImplicitConv, RepConv
 from thesislib.models.swin import SwinStage
-from thesislib.models.yolov5 import C3STR, decode, decode_distance
+from thesislib.models.yolo_head import C3STR, decode, decode_distance
+from thesislib.models.yolov7_blocks import ImplicitConv, RepConv
 from thesislib.ops import box_iou_pairwise, cxcywh_to_xyxy, non_max_suppression
 
 

@@ -16,6 +16,7 @@ import torch
 import torch.nn.functional as F
 
 from thesislib.models.siamrpn import SiamRPNConfig, encode_deltas, generate_anchors
+from thesislib.ops.boxes import box_iou, cxcywh_to_xyxy
 
 __all__ = ["AnchorTargets", "anchor_targets", "siamrpn_loss"]
 
@@ -30,16 +31,6 @@ class AnchorTargets:
     weight: np.ndarray
 
 
-def _iou_with_anchors(box_xyxy: np.ndarray, anchors: np.ndarray) -> np.ndarray:
-    ax1, ay1 = anchors[0] - anchors[2] / 2, anchors[1] - anchors[3] / 2
-    ax2, ay2 = anchors[0] + anchors[2] / 2, anchors[1] + anchors[3] / 2
-    iw = np.clip(np.minimum(ax2, box_xyxy[2]) - np.maximum(ax1, box_xyxy[0]), 0, None)
-    ih = np.clip(np.minimum(ay2, box_xyxy[3]) - np.maximum(ay1, box_xyxy[1]), 0, None)
-    inter = iw * ih
-    union = anchors[2] * anchors[3] + (box_xyxy[2] - box_xyxy[0]) * (box_xyxy[3] - box_xyxy[1]) - inter
-    return inter / union
-
-
 def anchor_targets(box_xyxy, config: SiamRPNConfig, rng: np.random.Generator, positive_iou: float = 0.6,
                    negative_iou: float = 0.3, num_positive: int = 16, num_total: int = 64) -> AnchorTargets:
     """Targets for a target box given in search-crop pixels ``x1, y1, x2, y2``.
@@ -51,7 +42,8 @@ def anchor_targets(box_xyxy, config: SiamRPNConfig, rng: np.random.Generator, po
     if not (box[2] > box[0] and box[3] > box[1]):
         raise ValueError(f"target box must have x2 > x1 and y2 > y1, got {box.tolist()}")
     anchors = generate_anchors(config, center=config.search_size // 2)
-    iou = _iou_with_anchors(box, anchors)  # [k, S, S]
+    corners = cxcywh_to_xyxy(torch.from_numpy(anchors).movedim(0, -1))  # [k, S, S, 4]
+    iou = box_iou(corners, torch.from_numpy(box), eps=0.0).numpy()  # [k, S, S], exact, float64
     label = np.full(iou.shape, -1, dtype=np.int64)
 
     def sample(mask, limit):

@@ -20,7 +20,7 @@ with level weights ``w = (4.0, 1.0, 0.4)`` for P3, P4, P5 and the v5.0 gains
 **Distance term** (§3.1.4, Eq. 3.35; the distance chapter). With ``[M, 7]`` targets whose last
 column is the distance ``d`` in metres, and a model whose prediction vector carries distance
 logits (``create(..., distance=True)``), each positive anchor also predicts
-``d' = max_distance * sigmoid(t_d)`` (``models.yolov5.decode_distance``, the one
+``d' = max_distance * sigmoid(t_d)`` (``models.yolo_head.decode_distance``, the one
 parameterisation of the distance output: bounded to ``(0, max_distance)``, ``max_distance / 2``
 at a zero logit). ``cfg.distance_term`` picks one of two forms, both with gain
 ``omega = cfg.distance`` (the thesis: 100):
@@ -71,7 +71,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from thesislib.models.yolov5 import decode_distance
+from thesislib.models.yolo_head import decode_distance
 from thesislib.ops.boxes import box_iou, check_boxes, cxcywh_to_xyxy, xyxy_to_cxcywh
 
 __all__ = ["DISTANCE_TERMS", "LevelTargets", "YOLOLoss", "YOLOLossConfig", "build_targets"]
@@ -195,7 +195,7 @@ class YOLOLoss:
         cfg: the hyper-parameters.
         num_distance: distance logits at the end of each prediction vector (0 none, 1
             class-agnostic, C class-aware; ``model.detect.num_distance``).
-        max_distance: metres, the range of :func:`models.yolov5.decode_distance`.
+        max_distance: metres, the range of :func:`models.yolo_head.decode_distance`.
     """
 
     def __init__(self, anchors: torch.Tensor, strides: tuple[int, ...], num_classes: int,

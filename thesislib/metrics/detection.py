@@ -5,9 +5,9 @@
 
 1. per image and class, detections sorted by score (ties keep their input order) and the
    100 best kept;
-2. at each IoU threshold, greedy matching in score order: a detection takes the unmatched
-   ground truth with the highest IoU, if that IoU >= the threshold (a true positive), else
-   it is a false positive;
+2. at each IoU threshold, greedy matching in score order (``ops.boxes.greedy_match``, IoU
+   ``ops.boxes.box_iou`` in float64): a detection takes the unmatched ground truth with the
+   highest IoU, if that IoU >= the threshold (a true positive), else it is a false positive;
 3. per class, all images' detections in score order give cumulative precision and recall;
    precision is made non-increasing from the right and read at 101 recall points
    0, 0.01, ..., 1 (0 where recall is never reached); AP is their mean;
@@ -24,6 +24,8 @@ from typing import Sequence
 
 import numpy as np
 import torch
+
+from thesislib.ops.boxes import box_iou_pairwise, greedy_match
 
 __all__ = ["COCO_IOU_THRESHOLDS", "images_per_second", "mean_average_precision"]
 
@@ -54,26 +56,11 @@ def _checked(items: Sequence[dict], name: str, with_scores: bool) -> list[dict]:
     return out
 
 
-def _iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    lt, rb = np.maximum(a[:, None, :2], b[None, :, :2]), np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.clip(rb - lt, 0, None).prod(axis=2)  # [D, G]
-    area = lambda x: (x[:, 2] - x[:, 0]) * (x[:, 3] - x[:, 1])  # noqa: E731
-    union = area(a)[:, None] + area(b)[None] - inter
-    return np.where(union > 0, inter / np.where(union > 0, union, 1), 0.0)
-
-
-def _match(ious: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
-    """``[T, D]`` true-positive flags of detections (rows of ``ious``, in score order)."""
-    T, (D, G) = len(thresholds), ious.shape
-    matched = np.zeros((T, G), dtype=bool)
-    tp = np.zeros((T, D), dtype=bool)
-    for d in range(D):
-        candidate = np.where(~matched & (ious[d][None] >= thresholds[:, None]), ious[d][None], -1.0)  # [T, G]
-        best = candidate.argmax(axis=1)
-        hit = candidate[np.arange(T), best] >= 0
-        tp[hit, d] = True
-        matched[np.arange(T)[hit], best[hit]] = True
-    return tp
+def _true_positives(detections: np.ndarray, truth: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    """``[T, D]`` true-positive flags of ``detections`` ``[D, 4]`` (in score order) against
+    ``truth`` ``[G, 4]``: the exact IoU in float64 (``eps=0``), greedy matching per threshold."""
+    iou = box_iou_pairwise(torch.from_numpy(detections), torch.from_numpy(truth), eps=0.0)  # [D, G]
+    return (greedy_match(iou, torch.from_numpy(thresholds)) >= 0).numpy()
 
 
 def _precision_at_recall(tp: np.ndarray, num_gt: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -127,7 +114,7 @@ def mean_average_precision(predictions: Sequence[dict], targets: Sequence[dict],
             d, s = pred["boxes"][mine][order], pred["scores"][mine][order]
             num_gt += len(g)
             scores.append(s)
-            flags.append(_match(_iou_matrix(d, g), thresholds) if len(g) else np.zeros((len(thresholds), len(d)), bool))
+            flags.append(_true_positives(d, g, thresholds))
         order = np.argsort(-np.concatenate(scores), kind="mergesort")
         tp = np.concatenate(flags, axis=1)[:, order]  # [T, D_all] in global score order
         curves = [_precision_at_recall(row, num_gt) for row in tp]

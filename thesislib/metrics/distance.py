@@ -9,7 +9,7 @@ vehicles 0–10 m, 10–20 m and beyond 20 m away (Table 4.10). Two functions:
 * :func:`distance_report` on detector output: it first matches detections to ground truth,
   then scores the matched pairs, and counts the missed vehicles and the false detections
   that Tables 5.7–5.10 show to dominate the per-scene error. Matching is COCO's greedy
-  rule: per image and class, detections in descending score order each take the unmatched
+  rule (``ops.boxes.greedy_match``): per image and class, detections in descending score order each take the unmatched
   ground-truth box of highest IoU, if that IoU is at least ``iou_threshold``; one ground
   truth per detection and one detection per ground truth.
 
@@ -24,7 +24,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from thesislib.ops.boxes import box_iou_pairwise
+from thesislib.ops.boxes import box_iou_pairwise, greedy_match
 
 __all__ = ["THESIS_BINS", "distance_report", "distance_rmse", "match_detections"]
 
@@ -93,16 +93,9 @@ def match_detections(prediction: dict, target: dict, iou_threshold: float = 0.5)
     iou = box_iou_pairwise(boxes, gt_boxes)  # [D, G]
     iou[labels[:, None] != gt_labels[None]] = -1.0  # a detection only matches its own class
     order = torch.argsort(torch.as_tensor(prediction["scores"]).float(), descending=True, stable=True)
-    taken = torch.zeros(len(gt_boxes), dtype=torch.bool)
-    det, gt = [], []
-    for d in order.tolist():
-        candidates = iou[d].masked_fill(taken, -1.0)
-        best = int(torch.argmax(candidates))
-        if candidates[best] >= iou_threshold:
-            taken[best] = True
-            det.append(d)
-            gt.append(best)
-    return np.array(det, np.int64), np.array(gt, np.int64)
+    matched = greedy_match(iou[order], iou_threshold)  # [D], detections in score order
+    hit = matched >= 0
+    return order[hit].numpy().astype(np.int64), matched[hit].numpy().astype(np.int64)
 
 
 def distance_report(predictions: Sequence[dict], targets: Sequence[dict], iou_threshold: float = 0.5,

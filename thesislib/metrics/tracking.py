@@ -13,8 +13,8 @@ against the MOTChallenge values it publishes. Frame by frame:
 3. a match whose object was last matched to another hypothesis is an identity switch;
    unmatched objects are misses (FN), unmatched hypotheses false positives (FP).
 
-IoU is ``ops.boxes.box_iou``, the library's one implementation, on boxes converted from
-MOTChallenge's ``x, y, w, h``.
+IoU is ``ops.boxes.box_iou_xywh``: the library's one IoU (``ops.boxes.box_iou``, exact, in
+float64) on boxes converted from MOTChallenge's ``x, y, w, h``.
 
 **MOTP: three numbers, one of them Eq. 3.38 as written.** The thesis defines
 
@@ -67,12 +67,11 @@ from __future__ import annotations
 from collections import defaultdict
 
 import numpy as np
-import torch
 from scipy.optimize import linear_sum_assignment
 
-from thesislib.ops.boxes import box_iou
+from thesislib.ops.boxes import box_iou_xywh
 
-__all__ = ["clear_mot", "box_centres_xywh", "box_iou_xywh", "ope_curves"]
+__all__ = ["clear_mot", "box_centres_xywh", "ope_curves"]
 
 _COLUMNS = ("frame", "id", "x", "y", "w", "h")
 _PANDAS_NAMES = {"frame": ("frame", "FrameId"), "id": ("id", "Id"), "x": ("x", "X"), "y": ("y", "Y"),
@@ -109,16 +108,6 @@ def _as_table(table, name: str) -> np.ndarray:
         frame, ident = keys[first[np.argmax(counts > 1)]]
         raise ValueError(f"{name}: id {ident:g} appears more than once in frame {frame:g}")
     return array[np.lexsort((array[:, 1], array[:, 0]))]  # frames in order, ids sorted within
-
-
-def box_iou_xywh(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of boxes ``[N, 4]`` × ``[M, 4]`` given as x, y (top left), width, height → ``[N, M]``
-    float64: :func:`thesislib.ops.boxes.box_iou` on their corners, 0 where both boxes are empty."""
-    a = torch.as_tensor(np.asarray(a, dtype=np.float64)).reshape(-1, 4)
-    b = torch.as_tensor(np.asarray(b, dtype=np.float64)).reshape(-1, 4)
-    a, b = torch.cat([a[:, :2], a[:, :2] + a[:, 2:]], 1), torch.cat([b[:, :2], b[:, :2] + b[:, 2:]], 1)  # xyxy
-    # eps 0: the exact ratio in float64, so IoU = 0.5 stays 0.5 at a 0.5 threshold; 0 / 0 -> 0
-    return torch.nan_to_num(box_iou(a[:, None], b[None], eps=0.0), nan=0.0).numpy()  # [N, M]
 
 
 def box_centres_xywh(boxes: np.ndarray) -> np.ndarray:

@@ -6,12 +6,15 @@ Importing a family module registers its names, so each is imported here.
 """
 from thesislib.models.registry import TASKS, ModelInfo, available, config_dict, create, info, load, register
 from thesislib.models import capsules  # noqa: F401
+from thesislib.models import common  # noqa: F401
 from thesislib.models import depth  # noqa: F401
 from thesislib.models import segnet  # noqa: F401
 from thesislib.models import siamrpn  # noqa: F401
 from thesislib.models import swin  # noqa: F401
 from thesislib.models import unet  # noqa: F401
+from thesislib.models import yolo_head  # noqa: F401
 from thesislib.models import yolov5  # noqa: F401
 from thesislib.models import yolov7  # noqa: F401
+from thesislib.models import yolov7_blocks  # noqa: F401
 
 __all__ = ["TASKS", "ModelInfo", "available", "config_dict", "create", "info", "load", "register"]

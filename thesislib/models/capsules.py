@@ -56,7 +56,7 @@ class CapsuleSegConfig:
 
     Attributes:
         num_classes: Output capsule types, one per class (six in the thesis).
-        in_channels: Image channels.
+        in_chans: Image channels.
         kind: ``"pose-appearance"`` or ``"vector"`` (CapVec).
         routing: ``"vs"`` (Eq. 3.6) or ``"dynamic"`` (Eq. 2.7–2.8).
         routing_iterations: Parent computations per routing (1 = none).
@@ -70,7 +70,7 @@ class CapsuleSegConfig:
     """
 
     num_classes: int = 6
-    in_channels: int = 3
+    in_chans: int = 3
     kind: str = "pose-appearance"
     routing: str = "vs"
     routing_iterations: int = 3
@@ -123,7 +123,7 @@ class CapsuleSegNet(nn.Module):
                                c.routing_iterations, c.coord_add, transposed, c.votes)
 
         # The stem's channels are one primary capsule per pixel (SegCaps' "reshape" of conv1).
-        self.stem = nn.Sequential(nn.Conv2d(c.in_channels, dims[0], 5, padding=2), nn.ReLU(inplace=True))
+        self.stem = nn.Sequential(nn.Conv2d(c.in_chans, dims[0], 5, padding=2), nn.ReLU(inplace=True))
         self.down = nn.ModuleList([
             nn.Sequential(caps(1 if i == 0 else t[i], dims[i], t[i + 1], dims[i + 1], stride=2),
                           caps(t[i + 1], dims[i + 1], t[i + 1], dims[i + 1]))
@@ -136,8 +136,8 @@ class CapsuleSegNet(nn.Module):
         self.feature_info = [{"channels": t[i + 1] * dims[i + 1], "stride": 2 ** (i + 1)} for i in range(3)]
 
     def _check(self, x: torch.Tensor) -> None:
-        if x.ndim != 4 or x.shape[1] != self.config.in_channels:
-            raise ValueError(f"expected [B, {self.config.in_channels}, H, W], got {list(x.shape)}")
+        if x.ndim != 4 or x.shape[1] != self.config.in_chans:
+            raise ValueError(f"expected [B, {self.config.in_chans}, H, W], got {list(x.shape)}")
         if x.shape[-2] % self.stride or x.shape[-1] % self.stride:
             raise ValueError(f"H, W = {tuple(x.shape[-2:])} must be multiples of the stride {self.stride}")
         if not torch.isfinite(x).all():
@@ -188,34 +188,34 @@ def _build(overrides: dict, **arch) -> CapsuleSegNet:
 LINEAR_VOTE_SIZE = dict(types=(2, 2, 2, 2), matrix_sizes=(2, 2, 2, 2))
 
 
-@register("segcaps-pa", test_input=(3, 32, 32))
+@register("segcaps-pa", test_input=(3, 32, 32), tasks=("segmentation",))
 def segcaps_pa(**overrides) -> CapsuleSegNet:
     """The thesis' capsules: pose + appearance matrices, matrix votes (Eq. 3.1/3.2), VS
     routing (§3.1.1, Table 4.2)."""
     return _build(overrides, kind="pose-appearance", routing="vs", votes="matrix")
 
 
-@register("segcaps-pa-linear", test_input=(3, 32, 32))
+@register("segcaps-pa-linear", test_input=(3, 32, 32), tasks=("segmentation",))
 def segcaps_pa_linear(**overrides) -> CapsuleSegNet:
     """``segcaps-pa`` with linear votes: each pose or appearance vote is a linear map of the
     child's whole payload (not Eq. 3.1/3.2), at SegCaps' size; an ablation, not the thesis'."""
     return _build(overrides, kind="pose-appearance", routing="vs", votes="linear", **LINEAR_VOTE_SIZE)
 
 
-@register("capvec-vs", test_input=(3, 32, 32))
+@register("capvec-vs", test_input=(3, 32, 32), tasks=("segmentation",))
 def capvec_vs(**overrides) -> CapsuleSegNet:
     """CapVec-VS: one vector per capsule, VS routing (Table 4.3)."""
     return _build(overrides, kind="vector", routing="vs", votes="linear", coord_add=False, **LINEAR_VOTE_SIZE)
 
 
-@register("capvec-vs-coord", test_input=(3, 32, 32))
+@register("capvec-vs-coord", test_input=(3, 32, 32), tasks=("segmentation",))
 def capvec_vs_coord(**overrides) -> CapsuleSegNet:
     """CapVec-VS with image coordinates added to its votes, so that it differs from
     ``segcaps-pa-linear`` only in the capsule's representation (an ablation)."""
     return _build(overrides, kind="vector", routing="vs", votes="linear", coord_add=True, **LINEAR_VOTE_SIZE)
 
 
-@register("capvec-dr", test_input=(3, 32, 32))
+@register("capvec-dr", test_input=(3, 32, 32), tasks=("segmentation",))
 def capvec_dr(**overrides) -> CapsuleSegNet:
     """CapVec-DR: one vector per capsule, dynamic routing (Eq. 2.7–2.9, Table 4.3)."""
     return _build(overrides, kind="vector", routing="dynamic", votes="linear", coord_add=False,

@@ -6,15 +6,16 @@
   or we depart from it, the choice is ours and named here:
 
   - *Departure*: a ReLU also follows each deconvolution (``deconv_relu=True``, every
-    registered name). §3.1.2 lists ReLU only with the convolutional layers; without this one
-    each deconvolution and the 3×3 convolution after it would compose into one linear map.
-    ``deconv_relu=False`` is the decoder as §3.1.2 writes it (same parameters).
+    registered name but the ``-no-deconv-relu`` ones). §3.1.2 lists ReLU only with the
+    convolutional layers; without this one each deconvolution and the 3×3 convolution after
+    it would compose into one linear map. ``swin-depth-*-no-deconv-relu``
+    (``deconv_relu=False``) is the decoder as §3.1.2 writes it (same parameters).
   - *Choice*: the encoder size. §3.1.2 names no Swin size; ``swin-depth-t`` (Swin-T, the
     smallest of Liu et al.'s ImageNet sizes) is the one the book's full setting uses.
   - *Choice*: skip connections. §3.1.2 does not say whether the decoder takes the encoder's
     stages; its description is a plain stack, so ``skips=False`` is the default and
-    ``skips=True`` concatenates the encoder features of stride 16, 8 and 4 after the
-    matching deconvolution.
+    ``swin-depth-*-skips`` (``skips=True``) concatenates the encoder features of stride 16,
+    8 and 4 after the matching deconvolution.
 * ``densedepth-*`` (Alhashim & Wonka 2018, "High Quality Monocular Depth Estimation via
   Transfer Learning", arXiv:1812.11941; the baseline of Table 4.6): a DenseNet encoder
   (torchvision's architecture, no weights) and a decoder of a 1×1 convolution on the
@@ -105,15 +106,21 @@ class SwinDepthConfig:
     min_depth: float = 1e-3  # metres; the output range matches the KITTI evaluation cap
     max_depth: float = 80.0
 
+    def __post_init__(self) -> None:
+        # a checkpoint stores asdict(config): the encoder comes back as a dict
+        if isinstance(self.encoder, dict):
+            object.__setattr__(self, "encoder", SwinConfig(**self.encoder))
+        object.__setattr__(self, "decoder_channels", tuple(self.decoder_channels))
+
 
 class SwinDepth(nn.Module):
     """Swin encoder + the thesis' CNN decoder: ``[B, 3, H, W]`` → depth ``[B, 1, H/2, W/2]`` metres."""
 
-    def __init__(self, cfg: SwinDepthConfig = SwinDepthConfig()):
+    def __init__(self, config: SwinDepthConfig = SwinDepthConfig()):
         super().__init__()
+        self.config = cfg = config
         assert cfg.encoder.num_classes == 0, "the depth encoder takes no classifier head"
         assert len(cfg.decoder_channels) == 4, "four ×2 steps bring stride 32 to stride 2"
-        self.cfg = cfg
         self.encoder = SwinTransformer(cfg.encoder)
         self.decoder = ThesisDecoder([f["channels"] for f in self.encoder.feature_info],
                                      cfg.decoder_channels, cfg.skips, cfg.deconv_relu)
@@ -121,7 +128,7 @@ class SwinDepth(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         assert x.shape[-2] % 32 == 0 and x.shape[-1] % 32 == 0, "H and W must be multiples of 32"
         logits = self.decoder(self.encoder.forward_features(x))  # B, 1, H/2, W/2
-        return bounded_depth(logits, self.cfg.min_depth, self.cfg.max_depth)
+        return bounded_depth(logits, self.config.min_depth, self.config.max_depth)
 
 
 class DenseNetEncoder(nn.Module):
@@ -159,10 +166,10 @@ class UpBlock(nn.Module):
     """DenseDepth's up-sampling block: bilinear ×2 to the skip's size, concatenate, two 3×3
     convolutions each followed by LeakyReLU(0.2)."""
 
-    def __init__(self, in_channels: int, out_channels: int):
+    def __init__(self, in_chans: int, out_chans: int):
         super().__init__()
-        self.conv_a = nn.Conv2d(in_channels, out_channels, 3, padding=1)
-        self.conv_b = nn.Conv2d(out_channels, out_channels, 3, padding=1)
+        self.conv_a = nn.Conv2d(in_chans, out_chans, 3, padding=1)
+        self.conv_b = nn.Conv2d(out_chans, out_chans, 3, padding=1)
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=True)
@@ -205,9 +212,9 @@ class DenseDepthConfig:
 class DenseDepth(nn.Module):
     """DenseNet encoder + DenseDepth decoder: ``[B, 3, H, W]`` → depth ``[B, 1, H/2, W/2]`` metres."""
 
-    def __init__(self, cfg: DenseDepthConfig = DenseDepthConfig()):
+    def __init__(self, config: DenseDepthConfig = DenseDepthConfig()):
         super().__init__()
-        self.cfg = cfg
+        self.config = cfg = config
         self.encoder = DenseNetEncoder(cfg.growth_rate, cfg.block_config, cfg.num_init_features)
         self.decoder = DenseDepthDecoder([f["channels"] for f in self.encoder.feature_info],
                                          cfg.decoder_width)
@@ -215,29 +222,39 @@ class DenseDepth(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         assert x.shape[-2] % 32 == 0 and x.shape[-1] % 32 == 0, "H and W must be multiples of 32"
         logits = self.decoder(self.encoder.forward_features(x))  # B, 1, H/2, W/2
-        return bounded_depth(logits, self.cfg.min_depth, self.cfg.max_depth)
+        return bounded_depth(logits, self.config.min_depth, self.config.max_depth)
 
 
-@register("swin-depth-t", test_input=(3, 64, 64))
-def swin_depth_t(**overrides) -> SwinDepth:
-    """Swin-T encoder (our choice of size: §3.1.2 names none) + the thesis decoder (512-256-128-64)."""
-    return SwinDepth(replace(SwinDepthConfig(), **overrides))
+#: The Swin encoder sizes: Swin-T (our choice for the full setting: §3.1.2 names no size) and
+#: a CPU-sized nano (embed 24, depths 1-1-2-1) with a 128-64-32-16 decoder.
+SWIN_DEPTH_SIZES = {"t": SwinDepthConfig(),
+                    "n": SwinDepthConfig(encoder=replace(SWIN_NANO, num_classes=0), decoder_channels=(128, 64, 32, 16))}
+#: The decoder choices of the module docstring, one name suffix each: ``-skips`` takes the
+#: encoder's stride-16/8/4 features; ``-no-deconv-relu`` is the decoder as §3.1.2 writes it.
+DECODER_VARIANTS = {"": {}, "-skips": dict(skips=True), "-no-deconv-relu": dict(deconv_relu=False),
+                    "-skips-no-deconv-relu": dict(skips=True, deconv_relu=False)}
 
 
-@register("swin-depth-n", test_input=(3, 64, 64))
-def swin_depth_n(**overrides) -> SwinDepth:
-    """CPU-sized: Swin nano encoder (embed 24, depths 1-1-2-1), decoder 128-64-32-16."""
-    cfg = SwinDepthConfig(encoder=replace(SWIN_NANO, num_classes=0), decoder_channels=(128, 64, 32, 16))
-    return SwinDepth(replace(cfg, **overrides))
+def _swin_depth(base: SwinDepthConfig):
+    def build(**overrides) -> SwinDepth:
+        return SwinDepth(replace(base, **overrides))
+
+    return build
 
 
-@register("densedepth-169", test_input=(3, 64, 64))
+for _size, _base in SWIN_DEPTH_SIZES.items():
+    for _suffix, _options in DECODER_VARIANTS.items():
+        register(f"swin-depth-{_size}{_suffix}", test_input=(3, 64, 64), tasks=("depth",))(
+            _swin_depth(replace(_base, **_options)))
+
+
+@register("densedepth-169", test_input=(3, 64, 64), tasks=("depth",))
 def densedepth_169(**overrides) -> DenseDepth:
     """DenseDepth with DenseNet-169 (42,657,689 parameters; the reference: about 42.6 M)."""
     return DenseDepth(replace(DenseDepthConfig(), **overrides))
 
 
-@register("densedepth-n", test_input=(3, 64, 64))
+@register("densedepth-n", test_input=(3, 64, 64), tasks=("depth",))
 def densedepth_n(**overrides) -> DenseDepth:
     """CPU-sized: DenseNet growth 12, blocks 2-4-8-6, 32 stem features, decoder width 0.5."""
     cfg = DenseDepthConfig(growth_rate=12, block_config=(2, 4, 8, 6), num_init_features=32,

@@ -2,14 +2,14 @@
 (§4.2.1, Tables 4.2, 5.11).
 
 An encoder of conv-BN-ReLU stages with 2 × 2 max pooling, a mirrored decoder, no skip
-connections. Classic SegNet upsamples with the pooling indices (max-unpooling) and uses
-VGG-16's 13 convolutions (29.4 M parameters with 6 classes). The default is the thesis'
-fair setting (§4.2.1): 16 outputs per convolution, 4 levels (stride 8), two convolutions
+connections. Classic SegNet (``segnet-classic``) upsamples with the pooling indices
+(max-unpooling) and uses VGG-16's 13 convolutions (29.4 M parameters with 6 classes). The
+default is the thesis' fair setting (§4.2.1): 16 outputs per convolution, 4 levels (stride 8), two convolutions
 per stage, and "linear upsampling" (bilinear) in place of the learned upsampling.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 import torch.nn as nn
@@ -18,13 +18,13 @@ import torch.nn.functional as F
 from thesislib.models.registry import register
 from thesislib.models.unet import check_image, conv_bn_relu
 
-__all__ = ["SegNet", "SegNetConfig", "segnet"]
+__all__ = ["CLASSIC", "SegNet", "SegNetConfig", "segnet", "segnet_classic"]
 
 
 @dataclass(frozen=True)
 class SegNetConfig:
     """Attributes:
-        num_classes, in_channels: Output classes and image channels.
+        num_classes, in_chans: Output classes and image channels.
         widths: Channels of each encoder stage (the number of levels is its length).
         convs: Convolutions per stage (encoder; the decoder mirrors them).
         upsample: ``"bilinear"`` (thesis) or ``"unpool"`` (max-unpooling, the paper's).
@@ -33,7 +33,7 @@ class SegNetConfig:
     """
 
     num_classes: int = 6
-    in_channels: int = 3
+    in_chans: int = 3
     widths: tuple[int, ...] = (16, 16, 16, 16)
     convs: tuple[int, ...] = (2, 2, 2, 2)
     upsample: str = "bilinear"
@@ -55,7 +55,7 @@ class SegNet(nn.Module):
         n = len(c.widths)
         self.pools = n if c.pool_last else n - 1
         self.stride = 2 ** self.pools
-        ins = (c.in_channels,) + c.widths[:-1]
+        ins = (c.in_chans,) + c.widths[:-1]
         self.encoder = nn.ModuleList(
             nn.Sequential(*[conv_bn_relu(ins[i] if j == 0 else w, w) for j in range(k)])
             for i, (w, k) in enumerate(zip(c.widths, c.convs)))
@@ -69,7 +69,7 @@ class SegNet(nn.Module):
                              for i, w in enumerate(c.widths)]
 
     def _encode(self, x: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        check_image(x, self.config.in_channels, self.stride)
+        check_image(x, self.config.in_chans, self.stride)
         features, indices = [], []
         for i, block in enumerate(self.encoder):
             x = block(x)
@@ -94,9 +94,18 @@ class SegNet(nn.Module):
         return self.head(y)
 
 
-@register("segnet", test_input=(3, 32, 32))
-def segnet(classic: bool = False, **overrides) -> SegNet:
-    """SegNet; default the thesis' fair setting (§4.2.1), ``classic=True`` the VGG-16 paper's."""
-    arch = dict(widths=(64, 128, 256, 512, 512), convs=(2, 2, 3, 3, 3), upsample="unpool",
-                pool_last=True) if classic else {}
-    return SegNet(SegNetConfig(**{**arch, **overrides}))
+#: The paper's SegNet (Badrinarayanan et al. 2017): the VGG-16 encoder's widths and convolutions,
+#: max-unpooling, pooled after the last stage (stride 32).
+CLASSIC = SegNetConfig(widths=(64, 128, 256, 512, 512), convs=(2, 2, 3, 3, 3), upsample="unpool", pool_last=True)
+
+
+@register("segnet", test_input=(3, 32, 32), tasks=("segmentation",))
+def segnet(**overrides) -> SegNet:
+    """SegNet in the thesis' fair setting (§4.2.1): four 16-wide stages, bilinear upsampling."""
+    return SegNet(SegNetConfig(**overrides))
+
+
+@register("segnet-classic", test_input=(3, 32, 32), tasks=("segmentation",))
+def segnet_classic(**overrides) -> SegNet:
+    """The paper's SegNet (:data:`CLASSIC`, 29,472,454 parameters with six classes)."""
+    return SegNet(replace(CLASSIC, **overrides))

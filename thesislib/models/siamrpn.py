@@ -36,9 +36,9 @@ class AlexNet(nn.Module):
     127 → 6×6 and 255 → 22×22; ``width`` scales every channel count (1.0 = the paper's).
     """
 
-    def __init__(self, width: float = 1.0):
+    def __init__(self, width: float = 1.0, in_chans: int = 3):
         super().__init__()
-        c = [3] + [max(8, int(round(n * width))) for n in (96, 256, 384, 384, 256)]
+        c = [in_chans] + [max(8, int(round(n * width))) for n in (96, 256, 384, 384, 256)]
         self.features = nn.Sequential(
             *_conv_bn(c[0], c[1], 11, stride=2), nn.MaxPool2d(3, 2),
             *_conv_bn(c[1], c[2], 5), nn.MaxPool2d(3, 2),
@@ -67,6 +67,7 @@ class SiamRPNConfig:
 
     Attributes:
         width: channel multiplier of the backbone and the RPN (1.0 = paper; 0.25 fits a CPU).
+        in_chans: image channels of template and search region.
         anchor_ratios, anchor_scales: ``k = len(ratios) * len(scales)`` anchors per position.
         stride: total stride of the backbone.
         template_size, search_size: input sizes; the score map is
@@ -74,6 +75,7 @@ class SiamRPNConfig:
     """
 
     width: float = 1.0
+    in_chans: int = 3
     anchor_ratios: tuple[float, ...] = (0.33, 0.5, 1.0, 2.0, 3.0)
     anchor_scales: tuple[float, ...] = (8.0,)
     stride: int = 8
@@ -100,7 +102,7 @@ class SiamRPN(nn.Module):
     def __init__(self, config: SiamRPNConfig = SiamRPNConfig()):
         super().__init__()
         self.config = config
-        self.backbone = AlexNet(config.width)
+        self.backbone = AlexNet(config.width, config.in_chans)
         c, k = self.backbone.out_channels, config.num_anchors
         self.template_cls = nn.Conv2d(c, c * 2 * k, 3)
         self.template_loc = nn.Conv2d(c, c * 4 * k, 3)
@@ -122,8 +124,10 @@ class SiamRPN(nn.Module):
         return cls, loc
 
     def forward(self, z: torch.Tensor, x: torch.Tensor):
-        if z.ndim != 4 or x.ndim != 4 or z.shape[1] != 3 or x.shape[1] != 3:
-            raise ValueError(f"expected template and search as [B, 3, H, W], got {tuple(z.shape)} and {tuple(x.shape)}")
+        c = self.config.in_chans
+        if z.ndim != 4 or x.ndim != 4 or z.shape[1] != c or x.shape[1] != c:
+            raise ValueError(f"expected template and search as [B, {c}, H, W], "
+                             f"got {tuple(z.shape)} and {tuple(x.shape)}")
         return self.forward_search(self.embed_template(z), x)
 
 
@@ -177,6 +181,6 @@ def decode_deltas(deltas, anchors):
                   exp(dw) * anchors[2], exp(dh) * anchors[3]])
 
 
-@register("siamrpn-alexnet", test_input=((3, 127, 127), (3, 255, 255)))
+@register("siamrpn-alexnet", test_input=((3, 127, 127), (3, 255, 255)), tasks=("tracking",))
 def siamrpn_alexnet(**overrides) -> SiamRPN:
     return SiamRPN(replace(SiamRPNConfig(), **overrides))

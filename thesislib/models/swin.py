@@ -289,6 +289,10 @@ class SwinConfig:
     qkv_bias: bool = True
     drop_path_rate: float = 0.1  # timm's default; the paper trains Swin-T with 0.2
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "depths", tuple(self.depths))  # yaml gives a list
+        object.__setattr__(self, "num_heads", tuple(self.num_heads))
+
 
 SWIN_T = SwinConfig()
 SWIN_S = SwinConfig(depths=(2, 2, 18, 2), drop_path_rate=0.3)
@@ -306,10 +310,10 @@ class SwinTransformer(nn.Module):
     ``forward`` returns logits ``[B, num_classes]`` (final LayerNorm, average pool, linear).
     """
 
-    def __init__(self, cfg: SwinConfig = SWIN_T):
+    def __init__(self, config: SwinConfig = SWIN_T):
         super().__init__()
+        self.config = cfg = config
         assert len(cfg.depths) == len(cfg.num_heads), "one head count per stage"
-        self.cfg = cfg
         dims = [cfg.embed_dim * 2 ** i for i in range(len(cfg.depths))]
         rates = torch.linspace(0, cfg.drop_path_rate, sum(cfg.depths)).tolist()  # per block, rising
         self.patch_embed = PatchEmbed(cfg.in_chans, cfg.embed_dim, cfg.patch_size)
@@ -326,8 +330,8 @@ class SwinTransformer(nn.Module):
 
     def forward_features(self, x: torch.Tensor) -> list[torch.Tensor]:
         """``[B, in_chans, H, W]`` (H, W multiples of the patch size) → four ``[B, C_i, H_i, W_i]``."""
-        assert x.ndim == 4 and x.shape[1] == self.cfg.in_chans, f"expected [B, {self.cfg.in_chans}, H, W]"
-        p = self.cfg.patch_size
+        assert x.ndim == 4 and x.shape[1] == self.config.in_chans, f"expected [B, {self.config.in_chans}, H, W]"
+        p = self.config.patch_size
         assert x.shape[2] % p == 0 and x.shape[3] % p == 0, f"H, W must be multiples of {p}"
         x = self.patch_embed(x)  # B, H/4, W/4, C
         features = []
@@ -352,19 +356,19 @@ def _init_weights(module: nn.Module) -> None:
             nn.init.zeros_(module.bias)
 
 
-@register("swin-t", test_input=(3, 64, 64))
+@register("swin-t", test_input=(3, 64, 64), tasks=("depth",))
 def swin_t(**overrides) -> SwinTransformer:
     """Swin-T: embed 96, depths 2-2-6-2, heads 3-6-12-24, window 7 (28,288,354 parameters)."""
     return SwinTransformer(replace(SWIN_T, **overrides))
 
 
-@register("swin-s", test_input=(3, 64, 64))
+@register("swin-s", test_input=(3, 64, 64), tasks=("depth",))
 def swin_s(**overrides) -> SwinTransformer:
     """Swin-S: embed 96, depths 2-2-18-2, heads 3-6-12-24, window 7."""
     return SwinTransformer(replace(SWIN_S, **overrides))
 
 
-@register("swin-b", test_input=(3, 64, 64))
+@register("swin-b", test_input=(3, 64, 64), tasks=("depth",))
 def swin_b(**overrides) -> SwinTransformer:
     """Swin-B: embed 128, depths 2-2-18-2, heads 4-8-16-32, window 7."""
     return SwinTransformer(replace(SWIN_B, **overrides))

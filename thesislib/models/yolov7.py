@@ -4,10 +4,11 @@ YOLOv7 by C.-Y. Wang, A. Bochkovskiy and H.-Y. M. Liao (2022; WongKinYiu/yolov7,
 ``cfg/training/yolov7{,-tiny,x}.yaml``, ``models/common.py``, ``models/yolo.py``); this is
 a re-implementation of the released training architectures in Python, not a copy. The
 blocks (ELAN, MP transition, SPPCSPC, RepConv, the implicit layers) live in
-``thesislib/models/common.py``. Each model: a stem, an ELAN at stride 4, then three
-(downsample, ELAN) stages giving P3/8, P4/16, P5/32; SPPCSPC on P5; a PANet neck of ELANs;
-one 3x3 convolution per level (RepConv in yolov7); and ``IDetect``, a YOLOv5 ``Detect``
-whose 1x1 convolutions are wrapped in YOLOR's implicit layers (:class:`ImplicitDetect`).
+``thesislib/models/yolov7_blocks.py``, the head it shares with YOLOv5 in ``yolo_head.py``.
+Each model: a stem, an ELAN at stride 4, then three (downsample, ELAN) stages giving P3/8,
+P4/16, P5/32; SPPCSPC on P5; a PANet neck of ELANs; one 3x3 convolution per level
+(RepConv in yolov7); and ``IDetect``, the shared ``Detect`` whose 1x1 convolutions are
+wrapped in YOLOR's implicit layers (:class:`ImplicitDetect`).
 :meth:`YOLOv7.fuse` gives the deploy form: every BN, RepConv and implicit layer folded
 into plain convolutions (Table 5.4's 36.9 M / 104.7 G, 6.2 M / 13.8 G and 71.3 M / 189.9 G
 are the deploy forms at 640).
@@ -28,10 +29,10 @@ The thesis' changes (§3.1.4, Fig. 3.9, Tables 5.5–5.6), each one config field
 * ``transformer=True`` (``-tr``): "we remove the last ELAN in the YOLOv7 backbone and some
   ELANs in the neck and instead integrate the Swin Transformer encoder". Here: the last
   backbone ELAN (P5, after the last MP) and the two bottom-up neck ELANs that produce the
-  P4 and P5 outputs become ``yolov5.C3STR`` blocks (a CSP block around a W-MSA/SW-MSA
+  P4 and P5 outputs become ``yolo_head.C3STR`` blocks (a CSP block around a W-MSA/SW-MSA
   Swin stage, Eq. 3.25–3.28). The P3 path keeps its ELANs: windows at stride 8 are the
   costliest, and small, distant vehicles need local detail most.
-* ``distance=True``: the extended prediction vector of Fig. 3.10 (``yolov5.Detect``).
+* ``distance=True``: the extended prediction vector of Fig. 3.10 (``yolo_head.Detect``).
 """
 from __future__ import annotations
 
@@ -43,11 +44,10 @@ import torch
 import torch.nn as nn
 
 from thesislib.models.attention import get_attn
-from thesislib.models.common import (ELAN, SPPCSPC, ConvBNAct, ImplicitConv, MPTransition, RepConv,
-                                     make_divisible)
+from thesislib.models.common import ConvBNAct, make_divisible
 from thesislib.models.registry import register
-from thesislib.models.yolov5 import ANCHORS as YOLOV5_ANCHORS
-from thesislib.models.yolov5 import C3STR, STRIDES, Detect, YOLODetector
+from thesislib.models.yolo_head import C3STR, STRIDES, YOLOV5_ANCHORS, Detect, YOLODetector
+from thesislib.models.yolov7_blocks import ELAN, SPPCSPC, ImplicitConv, MPTransition, RepConv
 
 __all__ = ["ANCHORS", "ImplicitDetect", "YOLOv7", "YOLOv7Config", "YOLOV7", "YOLOV7_TINY", "YOLOV7X"]
 
@@ -58,7 +58,7 @@ ANCHORS = (((12, 16), (19, 36), (40, 28)),
 
 
 class ImplicitDetect(Detect):
-    """YOLOv7's ``IDetect``: :class:`yolov5.Detect` (same outputs, bias priors and distance
+    """YOLOv7's ``IDetect``: :class:`yolo_head.Detect` (same outputs, bias priors and distance
     extension) with each level's 1x1 convolution wrapped as ``ImplicitMul(conv(ImplicitAdd(x)))``."""
 
     def __init__(self, *args, **kwargs) -> None:
@@ -94,7 +94,7 @@ class YOLOv7Config:
         transformer: Swin stages (``C3STR``) replace the last backbone ELAN and the P4, P5
             output ELANs of the neck.
         window_size: of the Swin attention.
-        distance, distance_per_class, max_distance: the distance output (``yolov5.Detect``).
+        distance, distance_per_class, max_distance: the distance output (``yolo_head.Detect``).
     """
 
     stem: tuple = ((32, 1), (64, 2), (64, 1), (128, 2))
@@ -137,9 +137,9 @@ class YOLOv7(YOLODetector):
     interface of ``YOLOv5`` (``losses.yolo.YOLOLoss.for_model``, ``tasks.detection``).
     """
 
-    def __init__(self, cfg: YOLOv7Config = YOLOv7Config()) -> None:
+    def __init__(self, config: YOLOv7Config = YOLOv7Config()) -> None:
         super().__init__()
-        self.cfg = cfg
+        self.config = cfg = config
         ch = lambda c: make_divisible(c * cfg.width, 8)  # noqa: E731
         act = partial(nn.LeakyReLU, 0.1) if cfg.leaky else nn.SiLU
 
@@ -253,7 +253,7 @@ def _variant(base: YOLOv7Config, attn: str | None, transformer: bool):
     return build
 
 
-@register("yolov7x", test_input=(3, 64, 64))
+@register("yolov7x", test_input=(3, 64, 64), tasks=("distance",))
 def yolov7x(**overrides) -> YOLOv7:
     """YOLOv7-X as released: 71,347,394 parameters, 71,311,741 fused (80 classes)."""
     return YOLOv7(replace(YOLOV7X, **overrides))
@@ -261,4 +261,5 @@ def yolov7x(**overrides) -> YOLOv7:
 
 for (_name, _base), (_suffix, _attn), _tr in product((("yolov7", YOLOV7), ("yolov7-tiny", YOLOV7_TINY)),
                                                     ATTENTION_VARIANTS.items(), (False, True)):
-    register(f"{_name}{_suffix}{'-tr' if _tr else ''}", test_input=(3, 64, 64))(_variant(_base, _attn, _tr))
+    register(f"{_name}{_suffix}{'-tr' if _tr else ''}", test_input=(3, 64, 64), tasks=("distance",))(
+        _variant(_base, _attn, _tr))

@@ -1,19 +1,26 @@
-"""Boxes: the IoU family (IoU, GIoU Eq. 3.13, DIoU, CIoU Eq. 3.14–3.15) and non-maximum suppression.
+"""Boxes: the IoU family (IoU, GIoU Eq. 3.13, DIoU, CIoU Eq. 3.14–3.15), matching and NMS.
 
-Boxes are ``x1, y1, x2, y2`` (pixels, x2 >= x1, y2 >= y1) unless a name says ``cxcywh``.
+The library's one IoU and one greedy matcher: the losses, the detection, distance and
+tracking metrics, the SiamRPN targets and the trackers all call these.
+
+Boxes are ``x1, y1, x2, y2`` (pixels, x2 >= x1, y2 >= y1) unless a name says ``cxcywh`` or
+``xywh`` (MOTChallenge's top-left corner, width, height).
 :func:`box_iou` works element-wise with broadcasting (what a loss needs: one prediction per
-target); :func:`box_iou_pairwise` gives the ``[N, M]`` matrix (what matching and NMS need).
-Both agree with ``torchvision.ops`` (``box_iou``, ``generalized_box_iou``,
+target); :func:`box_iou_pairwise` gives the ``[N, M]`` matrix (what matching and NMS need),
+:func:`box_iou_xywh` the same for ``xywh`` arrays in float64 (what the tracking code holds).
+They agree with ``torchvision.ops`` (``box_iou``, ``generalized_box_iou``,
 ``distance_box_iou``, ``complete_box_iou``, ``nms``; tests/test_boxes.py).
+:func:`greedy_match` is COCO's matching rule (detection mAP, distance pairs).
 """
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
-__all__ = ["batched_nms", "box_area", "box_iou", "box_iou_pairwise", "check_boxes", "cxcywh_to_xyxy",
-           "nms", "non_max_suppression", "xyxy_to_cxcywh"]
+__all__ = ["batched_nms", "box_area", "box_iou", "box_iou_pairwise", "box_iou_xywh", "check_boxes",
+           "cxcywh_to_xyxy", "greedy_match", "nms", "non_max_suppression", "xywh_to_xyxy", "xyxy_to_cxcywh"]
 
 IOU_KINDS = ("iou", "giou", "diou", "ciou")
 
@@ -27,6 +34,11 @@ def cxcywh_to_xyxy(boxes: torch.Tensor) -> torch.Tensor:
 def xyxy_to_cxcywh(boxes: torch.Tensor) -> torch.Tensor:
     """``[..., 4]`` corners -> centre, width, height."""
     return torch.cat([(boxes[..., :2] + boxes[..., 2:4]) / 2, boxes[..., 2:4] - boxes[..., :2]], dim=-1)
+
+
+def xywh_to_xyxy(boxes: torch.Tensor) -> torch.Tensor:
+    """``[..., 4]`` top-left corner, width, height (MOTChallenge, OTB) -> corners."""
+    return torch.cat([boxes[..., :2], boxes[..., :2] + boxes[..., 2:4]], dim=-1)
 
 
 def box_area(boxes: torch.Tensor) -> torch.Tensor:
@@ -53,14 +65,17 @@ def box_iou(a: torch.Tensor, b: torch.Tensor, kind: str = "iou", eps: float = 1e
     * ``ciou`` = DIoU − α v, v = 4/π² (atan(w_gt/h_gt) − atan(w/h))², α = v / (1 − IoU + v),
       ``b`` the ground truth (Eq. 3.14–3.15; α carries no gradient, as in Zheng et al.).
 
-    The loss is ``1 − box_iou(...)``. Returns ``[...]``.
+    The loss is ``1 − box_iou(...)``. ``eps`` keeps a loss's gradient finite; the metrics pass
+    ``eps=0`` for the exact ratio (IoU 0.5 stays 0.5 at a 0.5 threshold). Two empty boxes
+    (union 0) have IoU 0. Returns ``[...]``.
     """
     if kind not in IOU_KINDS:
         raise ValueError(f"kind must be one of {IOU_KINDS}, got {kind!r}")
     lt, rb = torch.maximum(a[..., :2], b[..., :2]), torch.minimum(a[..., 2:4], b[..., 2:4])
     inter = (rb - lt).clamp(min=0).prod(dim=-1)
     union = box_area(a) + box_area(b) - inter
-    iou = inter / (union + eps)
+    denominator = union + eps
+    iou = inter / torch.where(denominator == 0, 1.0, denominator)  # 0 / 0 (two empty boxes) -> 0
     if kind == "iou":
         return iou
     enclose_wh = torch.maximum(a[..., 2:4], b[..., 2:4]) - torch.minimum(a[..., :2], b[..., :2])
@@ -80,11 +95,50 @@ def box_iou(a: torch.Tensor, b: torch.Tensor, kind: str = "iou", eps: float = 1e
     return diou - alpha * v
 
 
-def box_iou_pairwise(a: torch.Tensor, b: torch.Tensor, kind: str = "iou") -> torch.Tensor:
+def box_iou_pairwise(a: torch.Tensor, b: torch.Tensor, kind: str = "iou", eps: float = 1e-7) -> torch.Tensor:
     """``[N, M]`` overlaps between every box of ``a`` ``[N, 4]`` and of ``b`` ``[M, 4]``."""
     check_boxes(a, "a")
     check_boxes(b, "b")
-    return box_iou(a[:, None], b[None], kind)  # [N, M]
+    return box_iou(a[:, None], b[None], kind, eps)  # [N, M]
+
+
+def box_iou_xywh(a, b) -> np.ndarray:
+    """IoU of boxes ``[N, 4]`` × ``[M, 4]`` given as x, y (top left), width, height (arrays
+    or tensors) → ``[N, M]`` float64 array: :func:`xywh_to_xyxy`, then :func:`box_iou` with
+    ``eps=0`` in float64 (the exact ratio; 0 where both boxes are empty)."""
+    a, b = (xywh_to_xyxy(torch.as_tensor(np.asarray(x, dtype=np.float64)).reshape(-1, 4)) for x in (a, b))
+    return box_iou(a[:, None], b[None], eps=0.0).numpy()  # [N, M]
+
+
+def greedy_match(iou: torch.Tensor, thresholds) -> torch.Tensor:
+    """COCO's greedy matching (pycocotools' ``COCOeval.evaluateImg``) at one or more IoU thresholds.
+
+    Rows (detections) are visited in order, so sort them by descending score first; each
+    takes the not yet matched column (ground truth) of highest IoU, if that IoU is at least
+    the threshold; ties go to the lower column index. Set the IoU of a pair that must never
+    match (e.g. of different classes) below every threshold.
+
+    Args:
+        iou: ``[D, G]`` overlaps.
+        thresholds: a float, or ``[T]`` thresholds (each matched independently).
+
+    Returns:
+        ``[T, D]`` int64 matched column per row and threshold, -1 where unmatched
+        (``[D]`` for a float ``thresholds``).
+    """
+    levels = torch.as_tensor(thresholds, dtype=iou.dtype)
+    T, (D, G) = levels.numel(), iou.shape
+    levels, scalar = levels.reshape(T, 1), levels.ndim == 0  # [T, 1]
+    taken = torch.zeros(T, G, dtype=torch.bool)
+    matched = torch.full((T, D), -1, dtype=torch.long)
+    rows = torch.arange(T)
+    for d in range(D if G else 0):
+        allowed = ~taken & (iou[d][None] >= levels)  # [T, G]
+        best = torch.where(allowed, iou[d][None], -math.inf).argmax(dim=1)  # [T], first of equal maxima
+        hit = allowed[rows, best]  # [T]
+        matched[hit, d] = best[hit]
+        taken[rows[hit], best[hit]] = True
+    return matched[0] if scalar else matched
 
 
 def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float) -> torch.Tensor:

@@ -24,7 +24,8 @@ from typing import Callable
 
 import numpy as np
 
-from thesislib.metrics.tracking import box_centres_xywh, box_iou_xywh
+from thesislib.metrics.tracking import box_centres_xywh
+from thesislib.ops.boxes import box_iou_xywh
 from thesislib.tracking.hungarian import hungarian
 
 __all__ = ["COSTS", "MultiTracker", "Track", "association_cost", "centre_distance"]
