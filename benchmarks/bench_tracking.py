@@ -18,7 +18,7 @@ import torch
 
 from thesislib import models
 from thesislib.metrics import clear_mot
-from thesislib.metrics.tracking import box_iou_xywh
+from thesislib.ops.boxes import box_iou_xywh
 from thesislib.tracking import MultiTracker, SiamRPNTracker
 
 

@@ -204,7 +204,7 @@ _ = viz.show_strip([viz.draw_boxes(tensor_to_image(sample["image"]), sample["box
 
 # %%
 t = torch.zeros(1, 1, 2, 3, 6)  # one level, one anchor of 20 x 40 px, stride 8, a 2 x 3 grid
-boxes = models.yolov5.decode([t], torch.tensor([[[20.0, 40.0]]]), (8,))
+boxes = models.yolo_head.decode([t], torch.tensor([[[20.0, 40.0]]]), (8,))
 print("cell (0, 0) at t = 0:", boxes[0, 0, :4].tolist(), "(cx, cy, w, h in pixels)")
 assert boxes[0, 0, :4].tolist() == [4.0, 4.0, 20.0, 40.0]
 

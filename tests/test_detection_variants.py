@@ -5,7 +5,8 @@ import torch
 
 from thesislib import models, utils
 from thesislib.models.attention import CBAM, CoordAttention
-from thesislib.models.yolov5 import C3STR, TRANSFORMER_AT, YOLOv5, YOLOv5Config
+from thesislib.models.yolo_head import C3STR
+from thesislib.models.yolov5 import TRANSFORMER_AT, YOLOv5, YOLOv5Config
 from thesislib.tasks import detection_ablation as ablation
 
 
