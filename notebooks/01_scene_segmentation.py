@@ -52,14 +52,13 @@ SCHEDULE = dict() if FULL else dict(lr_schedule="cosine", warmup_steps=STEPS // 
 CAMVID_ROOT = None  # None: the bundled CamVid subset (or $THESISLIB_CAMVID_ROOT)
 CAMVID_SIZE = (360, 480) if FULL else (48, 64)
 CAMVID_STEPS = 2000 if FULL else 240  # 240 frames seen, one per step
-RESULTS = "../results/segmentation_ablation.json"  # written by `python -m thesislib segment ablation`
-RESOLUTION_RESULTS = "../results/segmentation_resolution.json"  # the same script at 128 x 128 (command in the file)
-LONG_RESULTS = "../results/segmentation_long.json"  # the same script at 3,000 steps (command in the file)
+RESULTS = "../results/segmentation_ablation.json"  # written by `python -m thesislib segment study`
+RESOLUTION_RESULTS = "../results/segmentation_resolution.json"  # the same study at 128 x 128 (command in the file)
+LONG_RESULTS = "../results/segmentation_long.json"  # the same study at 3,000 steps (command in the file)
 
 # %%
 import contextlib
 import io
-import json
 import tempfile
 import time
 
@@ -70,13 +69,13 @@ from thesislib import cli, models, utils, viz
 from thesislib.data.image_io import tensor_to_image
 from thesislib.study import format_table
 from thesislib.data import SEMANTIC_CLASSES
-from thesislib.data.segmentation import Augment, camvid_segmentation, synthroad_segmentation
+from thesislib.data.segmentation import Augment, camvid_segmentation, synthroad_segmentation, synthroad_segmentation_splits
 from thesislib.engine import TrainConfig
 from myst_nb import glue
 
 from thesislib.models.capsule_layers import dynamic_routing, matrix_votes, psquash, squash, vs_routing
 from thesislib.tasks import segmentation as task
-from thesislib.tasks.ablation_report import beyond_spread, paired_gap
+from thesislib import study
 
 utils.seed_everything(SEED)
 # Two threads, or OMP_NUM_THREADS if set: on two idle cores two train the capsule network
@@ -94,8 +93,7 @@ utils.set_deterministic(True, threads=utils.default_threads())
 # classes. Train and test frames are different scenes.
 
 # %%
-train_set = synthroad_segmentation(N_TRAIN, (SIZE, SIZE), seed=SEED, augment=Augment())
-test_set = synthroad_segmentation(N_TEST, (SIZE, SIZE), seed=SEED, start=N_TRAIN)
+train_set, test_set = synthroad_segmentation_splits(SIZE, N_TRAIN, N_TEST, seed=SEED)  # frames 0.. train, then test
 counts = np.bincount(test_set.labels.ravel(), minlength=256)
 shares = {c: counts[k] / counts.sum() for k, c in enumerate(SEMANTIC_CLASSES)}
 print(f"{len(train_set)} training and {len(test_set)} test frames of {SIZE} x {SIZE}")
@@ -336,46 +334,49 @@ fig = viz.segmentation.show_predictions([tensor_to_image(im, value_range=(-1, 1)
 # ## Seeds and resolution (Tables 4.3 and 5.11)
 #
 # One run per model cannot tell a real difference from luck: the seed alone changes the
-# initial weights, data order and augmentation. The ablation script trains every model with
+# initial weights, data order and augmentation. The chapter's study
+# (`tasks.segmentation.SegmentationStudy`) trains every model with
 # three seeds at this page's budget and size (printed below) and writes
-# `results/segmentation_ablation.json` with its command, versions, machine and code; the
-# same script trains the three models of Table 5.11 at twice the side (128 × 128 standing
+# `results/segmentation_ablation.json` with its command, config, versions, machine and code; the
+# same study trains the three models of Table 5.11 at twice the side (128 × 128 standing
 # in for the thesis' 1024 × 1024 against 512 × 512) into `results/segmentation_resolution.json`.
 # Regenerate them with
 #
 # ```
-# python -m thesislib segment ablation --sizes 64 --threads 1 --out results/segmentation_ablation.json
-# python -m thesislib segment ablation --models segnet unet segcaps-pa --sizes 128 --threads 1 \
-#     --out results/segmentation_resolution.json
+# python -m thesislib segment study --out results/segmentation_ablation.json "sizes=[64]" threads=1
+# python -m thesislib segment study --out results/segmentation_resolution.json \
+#     "models=[segnet, unet, segcaps-pa]" "sizes=[128]" threads=1
 # ```
 #
-# First a very short run of the same script, so that this page proves it still works:
+# First a very short run of the same study, so that this page proves it still works:
 
 # %% tags=["nbval-ignore-output"]
 with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(io.StringIO()) as log:
-    status = cli.main(["segment", "ablation", "--models", "segnet", "segcaps-pa", "--seeds", "0", "--sizes", "16",
-                       "--steps", "2", "--train-frames", "4", "--test-frames", "2", "--out", f"{tmp}/short.json"])
-    short = json.load(open(f"{tmp}/short.json"))
+    status = cli.main(["segment", "study", "--out", f"{tmp}/short.json", "models=[segnet, segcaps-pa]", "seeds=[0]",
+                       "sizes=[16]", "steps=2", "train_frames=4", "test_frames=2"])
+    short = study.load(f"{tmp}/short.json", study=task.STUDY)
 print(log.getvalue().replace(tmp, "<tmp>"), end="")  # the temporary folder's name changes per run
-assert status == 0 and len(short["results"]) == 2
-print("short run wrote", len(short["results"]), "results with keys", sorted(short["results"][0]))
+assert status == 0 and len(short["runs"]) == 2
+print("short run wrote", len(short["runs"]), "runs with keys", sorted(short["runs"][0]))
 
 # %%
-report, resolution = json.load(open(RESULTS)), json.load(open(RESOLUTION_RESULTS))
+report, resolution = study.load(RESULTS, study=task.STUDY), study.load(RESOLUTION_RESULTS, study=task.STUDY)
 shown_settings = ("steps", "batch_size", "optimizer", "lr", "lr_schedule", "train_frames", "test_frames")
 for path, file in ((RESULTS, report), (RESOLUTION_RESULTS, resolution)):
-    print("from", path, "| command:", file["command"], "| code", file["git_hash"])
-    print("  settings:", {k: file["settings"][k] for k in shown_settings + ("sizes",)}, "| threads:",
-          file["environment"]["torch_threads"])
-differ = {k for k in report["settings"] if k not in ("models", "sizes") and report["settings"][k] != resolution["settings"][k]}
+    print("from", path, "| command:", file["command"], "| code", file["provenance"]["code"])
+    print("  config:", {k: file["config"][k] for k in shown_settings + ("sizes",)}, "| threads:",
+          file["config"]["threads"])
+differ = {k for k in report["config"] if k not in ("models", "sizes") and report["config"][k] != resolution["config"][k]}
 assert not differ, f"the two files differ in more than models and sizes: {differ}"
-summary = {**task.summarise(report), **task.summarise(resolution)}
-rows = [[name, f"{size} x {size}", s["miou_mean"], s["miou_std"], " ".join(f"{v:.3f}" for v in s["miou"])]
+runs = report["runs"] + resolution["runs"]
+summary = {**task.summarize(report), **task.summarize(resolution)}  # mean and sample std (ddof=1) over seeds
+rows = [[name, f"{size} x {size}", s["miou"].mean, s["miou"].std,
+         " ".join(f"{r['miou']:.3f}" for r in runs if (r["model"], r["size"]) == (name, size))]
         for (name, size), s in sorted(summary.items(), key=lambda kv: (task.MODELS.index(kv[0][0]), kv[0][1]))]
 print(format_table(rows, ["model", "size", "mIoU mean", "std", "per seed"]))
 
 # %% tags=["nbval-ignore-output"]
-same = [r for r in report["results"] if r["model"] == "segcaps-pa" and r["size"] == SIZE and r["seed"] == SEED]
+same = [r for r in report["runs"] if r["model"] == "segcaps-pa" and r["size"] == SIZE and r["seed"] == SEED]
 if same and not FULL:
     print(f"this page's segcaps-pa run vs the file's (same seed and size): {scores['segcaps-pa']['miou']:.3f} vs {same[0]['miou']:.3f}")
 
@@ -383,7 +384,7 @@ if same and not FULL:
 # Is a gap larger than the spread? Runs with the same seed see the same frames in the same
 # order, so each comparison is paired: the per-seed differences, their mean (the gap) and
 # their sample standard deviation; by the book's one rule (every chapter,
-# `thesislib.tasks.ablation_report.beyond_spread`) a gap is clear only when it is larger
+# `thesislib.study.beyond_spread`) a gap is clear only when it is larger
 # than twice that standard deviation. The thesis' own gap
 # is computed from Tables 4.2, 4.3 and 5.11 (single runs). The first three rows are the
 # thesis' comparisons with the CNNs; then the thesis' comparison of its model with
@@ -400,15 +401,10 @@ def thesis_gap(a, b, size_a, size_b):
     return None if ta is None or tb is None else (ta["miou"] - tb["miou"]) / 100
 
 
-per_seed = {}  # (model, size) -> {seed: mIoU}
-for r in report["results"] + resolution["results"]:
-    per_seed.setdefault((r["model"], r["size"]), {})[r["seed"]] = r["miou"]
-
-
 def compare(a, b, size_a, size_b=None, cause=""):
     size_b = size_b or size_a
-    gap, spread, _ = paired_gap(per_seed[(a, size_a)], per_seed[(b, size_b)])
-    beyond = beyond_spread(gap, spread)
+    gap, spread, _ = study.compare(runs, "miou", a=dict(model=a, size=size_a), b=dict(model=b, size=size_b))
+    beyond = study.beyond_spread(gap, spread)
     verdict = "one seed" if beyond is None else ("clear gain" if gap > 0 else "clear loss") if beyond \
         else "within twice the paired spread"
     label = f"{a} - {b}" if size_b == size_a else f"{a}: {size_a} vs {size_b}"
@@ -417,7 +413,7 @@ def compare(a, b, size_a, size_b=None, cause=""):
             "gap": gap, "paired std": spread, "verdict": verdict, "thesis gap": "" if thesis is None else f"{thesis:+.4f}"}
 
 sizes = sorted({size for _, size in summary})  # the ablation's size, then the resolution file's
-size = report["settings"]["sizes"][0]
+size = report["config"]["sizes"][0]
 pairs = [("segcaps-pa", "unet", "thesis' model vs CNN"), ("segcaps-pa", "segnet", "thesis' model vs CNN"),
          ("unet", "segnet", "CNN vs CNN"), ("segcaps-pa", "capvec-vs", "three causes at once"),
          ("capvec-vs", "capvec-dr", "routing"), ("capvec-vs-coord", "capvec-vs", "coordinates"),
@@ -463,25 +459,25 @@ for n in ("segnet", "unet", "segcaps-pa"):
 # ## A longer run (results file)
 #
 # The seed table measures the models at this page's budget (`STEPS`, in the settings above), where none of them
-# has converged. The same script, run longer (the command and settings are printed: one
+# has converged. The same study, run longer (the command and config are printed: one
 # seed, whole 128 × 128 frames, the CNNs and one capsule model only, to save time), wrote
-# `results/segmentation_long.json`. It was written before the capsule votes became Eq.
-# 3.1/3.2's matrix products, so its capsule model is the linear-vote `segcaps-pa-linear`
-# (the file's note says so); the matrix-vote model has no long run yet.
+# `results/segmentation_long.json`. Its capsule model is the linear-vote `segcaps-pa-linear`,
+# the model this long run was first made with, before the capsule votes became Eq. 3.1/3.2's
+# matrix products; the matrix-vote model has no long run yet.
 
 # %%
-long_run = json.load(open(LONG_RESULTS))
-print("from", LONG_RESULTS, "| command:", long_run["command"], "| code", long_run["git_hash"])
-steps_ratio = long_run["settings"]["steps"] / report["settings"]["steps"]
-print("note:", long_run["provenance_note"])
-rows = [[r["model"], long_run["settings"]["steps"], *r["iou"], r["miou"],
-         r["miou"] - summary[(r["model"], r["size"])]["miou_mean"] if (r["model"], r["size"]) in summary else float("nan")]
-        for r in long_run["results"]]
+long_run = study.load(LONG_RESULTS, study=task.STUDY)
+print("from", LONG_RESULTS, "| command:", long_run["command"], "| code", long_run["provenance"]["code"],
+      "| threads:", long_run["config"]["threads"])
+steps_ratio = long_run["config"]["steps"] / report["config"]["steps"]
+rows = [[r["model"], long_run["config"]["steps"], *r["iou"], r["miou"],
+         r["miou"] - summary[(r["model"], r["size"])]["miou"].mean if (r["model"], r["size"]) in summary else float("nan")]
+        for r in long_run["runs"]]
 print(format_table(rows, ["model", "steps", *SEMANTIC_CLASSES, "mIoU", "gain"]))
 print(f"gain: over the same model's seed mean in the seed tables at the same size ({steps_ratio:.1f} times fewer "
       "steps; nan: no seed runs of that model at that size)")
 LONG_FLOOR = 0.60  # the capsule model at 3,000 steps on held-out frames (a results file: fixed digits)
-assert next(r["miou"] for r in long_run["results"] if r["model"] == "segcaps-pa-linear") >= LONG_FLOOR
+assert next(r["miou"] for r in long_run["runs"] if r["model"] == "segcaps-pa-linear") >= LONG_FLOOR
 
 # %% [markdown]
 # The gain column says how much the longer run lifts each CNN over its seed mean at the

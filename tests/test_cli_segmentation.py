@@ -17,15 +17,6 @@ TINY = {"model": "unet", "model_kwargs": {"base_channels": 4, "levels": 2}, "siz
         "test_frames": 2, "train": {"max_steps": 2, "checkpoint_every": 2, "log_every": 1, "progress": False}}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny tensors: one thread is faster, and far faster on a shared CPU."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture
 def tiny(tmp_path):
     path = tmp_path / "tiny.yaml"
@@ -56,12 +47,13 @@ def test_train_defaults_are_table_4_1():
 
 
 def test_study_writes_a_study_report(tmp_path, capsys):
-    out = tmp_path / "study.json"
+    out, threads = tmp_path / "study.json", torch.get_num_threads()
     assert cli.main(["segment", "study", "--out", str(out), "models=[segnet]", "seeds=[0]", "sizes=[16]",
                      "steps=2", "train_frames=2", "test_frames=1", "threads=1"]) == 0
     report = study.load(out, study="segmentation")
     assert [(r["model"], r["size"], r["seed"]) for r in report["runs"]] == [("segnet", 16, 0)]
     assert report["config"]["steps"] == 2 and "segnet" in capsys.readouterr().out
+    assert torch.get_num_threads() == threads  # the study's thread count does not outlive it
 
 
 @pytest.mark.parametrize("argv, named", [

@@ -197,18 +197,26 @@ def run_study(cfg: SegmentationStudy = SegmentationStudy(), out: str | Path | No
     Each run records per-class IoU and mIoU (Eq. 3.36) on the held-out frames, the test
     loss, the parameter count, the training time and the last training loss; the file is
     rewritten after every run, and started again with the same config the study skips the
-    runs already in it. ``cfg.threads`` sets torch's thread count for the whole study.
+    runs already in it. ``cfg.threads`` sets torch's thread count for the study (the
+    caller's count is restored after it).
 
     Returns:
         The report (``study.Report.as_dict``); the file at ``out`` if given.
     """
+    threads = torch.get_num_threads()  # restored after: a notebook's later cells keep their own count
     utils.set_deterministic(True, threads=cfg.threads)
-    report = study.Report(STUDY, cfg, out, key=("model", "size", "seed"))
+    try:
+        return _run_study(cfg, study.Report(STUDY, cfg, out, key=("model", "size", "seed")), progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run_study(cfg: SegmentationStudy, report: study.Report, progress: bool) -> dict[str, Any]:
     report.set_common(classes=list(SEMANTIC_CLASSES))
     for size in cfg.sizes:
         todo = [(name, seed) for name in cfg.models for seed in cfg.seeds
                 if not report.done(model=name, size=size, seed=seed)]
-        if not todo:
+        if not todo:  # a resumed study renders no frames for a finished size
             continue
         train_set, test_set = synthroad_segmentation_splits(size, cfg.train_frames, cfg.test_frames,
                                                             seed=cfg.data_seed, augment=cfg.augment)

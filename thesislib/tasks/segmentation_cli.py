@@ -117,23 +117,16 @@ class SegmentationEvalConfig(SegmentationData):
     batch_size: int = 8
 
 
-def _data_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", type=Path, default=None, help="dataset root; none: SynthRoad")
+#: The verbs' flags (the rest of a verb's input is its config): name -> argparse options.
+_DATA = ("--data", dict(type=Path, default=None, help="dataset root; none: SynthRoad"))
 
 
-def _train_arguments(parser: argparse.ArgumentParser) -> None:
-    _data_arguments(parser)
-    parser.add_argument("--out", type=Path, default=None, help="checkpoint folder (default: runs/segment)")
-
-
-def _eval_arguments(parser: argparse.ArgumentParser) -> None:
-    _data_arguments(parser)
-    parser.add_argument("--checkpoint", type=Path, required=True, help="a ckpt-*.pt file written by train")
-
-
-def _study_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", type=Path, default=Path("results/segmentation_ablation.json"),
-                        help="results file (default: results/segmentation_ablation.json)")
+def _flags(*flags: tuple[str, dict]):
+    """``Verb.arguments`` adding ``flags``."""
+    def add(parser: argparse.ArgumentParser) -> None:
+        for name, options in flags:
+            parser.add_argument(name, **options)
+    return add
 
 
 def _train(cfg: SegmentationTrainConfig, args: argparse.Namespace) -> int:
@@ -169,8 +162,10 @@ def _study(cfg: task.SegmentationStudy, args: argparse.Namespace) -> int:
 #: The ``segment`` command's verbs (``thesislib.cli`` builds the parsers from them).
 VERBS = [
     Verb("train", "train one model (Table 4.1's settings by default)", _train, SegmentationTrainConfig,
-         _train_arguments),
-    Verb("eval", "per-class IoU and mIoU of a checkpoint", _eval, SegmentationEvalConfig, _eval_arguments),
+         _flags(_DATA, ("--out", dict(type=Path, default=None, help="checkpoint folder (default: runs/segment)")))),
+    Verb("eval", "per-class IoU and mIoU of a checkpoint", _eval, SegmentationEvalConfig,
+         _flags(_DATA, ("--checkpoint", dict(type=Path, required=True, help="a ckpt-*.pt file written by train")))),
     Verb("study", "every model x size x seed on SynthRoad, resumable (Tables 4.2, 4.3, 5.11)", _study,
-         task.SegmentationStudy, _study_arguments),
+         task.SegmentationStudy, _flags(("--out", dict(type=Path, default=Path("results/segmentation_ablation.json"),
+                                                       help="results file (default: %(default)s)")))),
 ]
