@@ -93,3 +93,11 @@ def test_a_checkpoint_of_another_chapter_is_named(tmp_path, capsys):
     assert str(path) in error and "'segcaps-pa'" in error and "not of detection" in error
     error = _refused(["detect", "eval", "--checkpoint", str(tmp_path / "missing.pt")], capsys)
     assert "missing.pt: no such file" in error
+
+
+def test_bad_study_input_is_named(tmp_path, capsys):
+    assert "variants ['-xx'] unknown" in _refused(["detect", "study", "--out", str(tmp_path / "s.json"),
+                                                  "variants=['-xx']"], capsys)
+    old = tmp_path / "old.json"  # a results file of the format before the study pipeline
+    old.write_text('{"command": "", "config": {}, "environment": {}, "runs": []}')
+    assert f"{old}: not a study results file" in _refused(["detect", "study", "--out", str(old)], capsys)

@@ -97,8 +97,6 @@ class DetectionStudy(study.Budget):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        object.__setattr__(self, "variants", tuple(self.variants))
-        object.__setattr__(self, "seeds", tuple(self.seeds))
         unknown = [v for v in self.variants if v not in VARIANTS]
         if unknown:
             raise ValueError(f"variants {unknown} unknown; choose from {list(VARIANTS)} ('' is plain YOLOv5)")
