@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from thesislib import study, utils
+from thesislib.config import check_choice
 from thesislib.data.detection import DetectionDataset, synthroad_detection
 from thesislib.geometry import fit_height_prior
 from thesislib.losses.yolo import DISTANCE_TERMS, YOLOLossConfig
@@ -83,13 +84,9 @@ class DistanceStudy(study.Budget):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name in ("variants", "seeds", "image_size"):  # yaml and JSON give lists
-            object.__setattr__(self, name, tuple(getattr(self, name)))
-        unknown = [v for v in self.variants if v not in VARIANTS]
-        if unknown:
-            raise ValueError(f"variants {unknown} are not suffixes of {list(VARIANTS)}")
-        if self.distance_term not in DISTANCE_TERMS:
-            raise ValueError(f"distance_term must be one of {DISTANCE_TERMS}, got {self.distance_term!r}")
+        for variant in self.variants:
+            check_choice("variants", variant, list(VARIANTS), "a variant suffix")
+        check_choice("distance_term", self.distance_term, DISTANCE_TERMS, "a form of Eq. 3.35")
 
 
 def _datasets(cfg: DistanceStudy, folder: Path) -> tuple[DetectionDataset, DetectionDataset, float]:
