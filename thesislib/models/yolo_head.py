@@ -22,14 +22,19 @@ from thesislib.models.swin import SwinStage
 
 __all__ = ["C3STR", "Detect", "STRIDES", "YOLODetector", "YOLOV5_ANCHORS", "decode", "decode_distance"]
 
-#: The v5.0 default anchors (w, h) in pixels at a 640 input, for P3/8, P4/16 and P5/32.
+#: The YOLOv5 v5.0 default anchors (w, h) in pixels at a 640 input, for P3/8, P4/16 and P5/32;
+#: the released yolov7-tiny cfg uses them too.
 YOLOV5_ANCHORS = (((10, 13), (16, 30), (33, 23)),
-           ((30, 61), (62, 45), (59, 119)),
-           ((116, 90), (156, 198), (373, 326)))
+                  ((30, 61), (62, 45), (59, 119)),
+                  ((116, 90), (156, 198), (373, 326)))
+#: The strides of the three detection levels, P3, P4 and P5, in both families.
 STRIDES = (8, 16, 32)
+
+
 class C3STR(C3):
     """C3 with a Swin stage in place of its bottlenecks (the "Swin-Transformer encoder in
-    the head", Eq. 3.25–3.28). ``depth`` counts W-MSA/SW-MSA *pairs*, so even the smallest
+    the head", Eq. 3.25–3.28; YOLOv5's head C3s in §3.1.3, YOLOv7's last backbone ELAN and
+    P4/P5 neck ELANs in §3.1.4). ``depth`` counts W-MSA/SW-MSA *pairs*, so even the smallest
     model gets both the windowed and the shifted-window attention; one head per 32 channels
     and 8 × 8 windows. §3.1.3 gives neither the number of blocks, heads nor the window size:
     these are our choices (the C3's own depth rule, timm's head width, a divisor of 640 / 32)."""

@@ -126,18 +126,22 @@ def greedy_match(iou: torch.Tensor, thresholds) -> torch.Tensor:
         ``[T, D]`` int64 matched column per row and threshold, -1 where unmatched
         (``[D]`` for a float ``thresholds``).
     """
-    levels = torch.as_tensor(thresholds, dtype=iou.dtype)
-    T, (D, G) = levels.numel(), iou.shape
-    levels, scalar = levels.reshape(T, 1), levels.ndim == 0  # [T, 1]
-    taken = torch.zeros(T, G, dtype=torch.bool)
-    matched = torch.full((T, D), -1, dtype=torch.long)
-    rows = torch.arange(T)
+    # A sequential loop over rows: numpy's per-call cost is a fraction of torch's on these
+    # small arrays (a dataset's mAP visits every detection once per image and class).
+    scores = iou.detach().cpu().numpy()  # [D, G]
+    levels = torch.as_tensor(thresholds, dtype=iou.dtype).cpu().numpy()
+    scalar, levels = levels.ndim == 0, levels.reshape(-1, 1)  # [T, 1]
+    T, (D, G) = len(levels), scores.shape
+    taken = np.zeros((T, G), dtype=bool)
+    matched = np.full((T, D), -1, dtype=np.int64)
+    rows = np.arange(T)
     for d in range(D if G else 0):
-        allowed = ~taken & (iou[d][None] >= levels)  # [T, G]
-        best = torch.where(allowed, iou[d][None], -math.inf).argmax(dim=1)  # [T], first of equal maxima
+        allowed = ~taken & (scores[d][None] >= levels)  # [T, G]
+        best = np.where(allowed, scores[d][None], -np.inf).argmax(axis=1)  # [T], first of equal maxima
         hit = allowed[rows, best]  # [T]
         matched[hit, d] = best[hit]
         taken[rows[hit], best[hit]] = True
+    matched = torch.from_numpy(matched)
     return matched[0] if scalar else matched
 
 
