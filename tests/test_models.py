@@ -125,3 +125,13 @@ def test_load_refuses_an_unregistered_name(tmp_path):
                            model_config=models.config_dict(model), commit="test")
     with pytest.raises(ConfigError, match="ckpt-2.pt.*no-such-net"):
         models.load(path)
+
+
+def test_segnet_unpool_equals_max_unpool2d():
+    """segnet-classic's unpooling is F.max_unpool2d written to run under deterministic algorithms."""
+    from thesislib.models.segnet import max_unpool
+
+    x = torch.randn(2, 3, 8, 12)
+    pooled, indices = torch.nn.functional.max_pool2d(x, 2, return_indices=True)
+    with torch.no_grad():
+        assert torch.equal(max_unpool(pooled, indices), torch.nn.functional.max_unpool2d(pooled, indices, 2))

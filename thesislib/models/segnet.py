@@ -18,7 +18,19 @@ import torch.nn.functional as F
 from thesislib.models.registry import register
 from thesislib.models.unet import check_image, conv_bn_relu
 
-__all__ = ["CLASSIC", "SegNet", "SegNetConfig", "segnet", "segnet_classic"]
+__all__ = ["CLASSIC", "SegNet", "SegNetConfig", "max_unpool", "segnet", "segnet_classic"]
+
+
+def max_unpool(y: torch.Tensor, indices: torch.Tensor) -> torch.Tensor:
+    """``F.max_unpool2d(y, indices, 2)`` after a 2 × 2 stride-2 max pool: each window's maximum
+    back at its place, zeros elsewhere. Written as a mask on the nearest ×2 upsampling because
+    ``max_unpool2d`` has no deterministic kernel and ``utils.seed_everything`` (the engine's
+    seeding) asks for one; values and gradients are the same."""
+    h, w = y.shape[-2:]
+    up = y.repeat_interleave(2, -2).repeat_interleave(2, -1)  # [B, C, 2h, 2w]
+    where = indices.repeat_interleave(2, -2).repeat_interleave(2, -1)  # flat index of each window's max
+    grid = torch.arange(4 * h * w, device=y.device).view(2 * h, 2 * w)  # flat index of each pixel
+    return torch.where(where == grid, up, torch.zeros((), dtype=y.dtype, device=y.device))
 
 
 @dataclass(frozen=True)
@@ -88,7 +100,7 @@ class SegNet(nn.Module):
         y = features[-1]
         for i in reversed(range(len(self.decoder))):
             if i < self.pools:
-                y = (F.max_unpool2d(y, indices[i], 2) if self.config.upsample == "unpool"
+                y = (max_unpool(y, indices[i]) if self.config.upsample == "unpool"
                      else F.interpolate(y, scale_factor=2, mode="bilinear", align_corners=False))
             y = self.decoder[i](y)
         return self.head(y)
