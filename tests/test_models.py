@@ -133,5 +133,11 @@ def test_segnet_unpool_equals_max_unpool2d():
 
     x = torch.randn(2, 3, 8, 12)
     pooled, indices = torch.nn.functional.max_pool2d(x, 2, return_indices=True)
-    with torch.no_grad():
-        assert torch.equal(max_unpool(pooled, indices), torch.nn.functional.max_unpool2d(pooled, indices, 2))
+    deterministic = torch.are_deterministic_algorithms_enabled()  # seed_everything turns it on
+    warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
+    torch.use_deterministic_algorithms(False)
+    try:
+        reference = torch.nn.functional.max_unpool2d(pooled, indices, 2)
+    finally:
+        torch.use_deterministic_algorithms(deterministic, warn_only=warn_only)
+    assert torch.equal(max_unpool(pooled, indices), reference)
