@@ -61,6 +61,9 @@ class Budget:
         lr_schedule, final_lr_ratio: the rate's curve (``engine.TrainConfig``).
         warmup_fraction: the linear warm-up as a fraction of ``steps``
             (``round(warmup_fraction * steps)`` steps), so a longer budget warms up in proportion.
+        threads: torch's CPU threads for the study (float sums are split by thread, so runs
+            repeat bit for bit only at one count, and the file records it); ``None`` takes
+            ``utils.default_threads()`` (``OMP_NUM_THREADS``, else 2) and records that number.
     """
 
     steps: int = 400
@@ -71,11 +74,16 @@ class Budget:
     lr_schedule: str = "cosine"
     warmup_fraction: float = 0.1
     final_lr_ratio: float = 0.05
+    threads: int | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "betas", tuple(self.betas))  # yaml and JSON give a list
         if not 0 <= self.warmup_fraction <= 1:
             raise ValueError(f"warmup_fraction must be in [0, 1], got {self.warmup_fraction}")
+        if self.threads is None:
+            object.__setattr__(self, "threads", utils.default_threads())
+        if self.threads < 1:
+            raise ValueError(f"threads must be at least 1, got {self.threads}")
 
     @property
     def warmup_steps(self) -> int:
