@@ -75,6 +75,7 @@ from myst_nb import glue
 
 from thesislib.models.capsule_layers import dynamic_routing, matrix_votes, psquash, squash, vs_routing
 from thesislib.tasks import segmentation as task
+from thesislib.tasks import segmentation_study as study_task
 from thesislib import study
 
 utils.seed_everything(SEED)
@@ -335,7 +336,7 @@ fig = viz.segmentation.show_predictions([tensor_to_image(im, value_range=(-1, 1)
 #
 # One run per model cannot tell a real difference from luck: the seed alone changes the
 # initial weights, data order and augmentation. The chapter's study
-# (`tasks.segmentation.SegmentationStudy`) trains every model with
+# (`tasks.segmentation_study.SegmentationStudy`) trains every model with
 # three seeds at this page's budget and size (printed below) and writes
 # `results/segmentation_ablation.json` with its command, config, versions, machine and code; the
 # same study trains the three models of Table 5.11 at twice the side (128 × 128 standing
@@ -354,13 +355,13 @@ fig = viz.segmentation.show_predictions([tensor_to_image(im, value_range=(-1, 1)
 with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(io.StringIO()) as log:
     status = cli.main(["segment", "study", "--out", f"{tmp}/short.json", "models=[segnet, segcaps-pa]", "seeds=[0]",
                        "sizes=[16]", "steps=2", "train_frames=4", "test_frames=2"])
-    short = study.load(f"{tmp}/short.json", study=task.STUDY)
+    short = study.load(f"{tmp}/short.json", study=study_task.STUDY)
 print(log.getvalue().replace(tmp, "<tmp>"), end="")  # the temporary folder's name changes per run
 assert status == 0 and len(short["runs"]) == 2
 print("short run wrote", len(short["runs"]), "runs with keys", sorted(short["runs"][0]))
 
 # %%
-report, resolution = study.load(RESULTS, study=task.STUDY), study.load(RESOLUTION_RESULTS, study=task.STUDY)
+report, resolution = study.load(RESULTS, study=study_task.STUDY), study.load(RESOLUTION_RESULTS, study=study_task.STUDY)
 shown_settings = ("steps", "batch_size", "optimizer", "lr", "lr_schedule", "train_frames", "test_frames")
 for path, file in ((RESULTS, report), (RESOLUTION_RESULTS, resolution)):
     print("from", path, "| command:", file["command"], "| code", file["provenance"]["code"])
@@ -369,7 +370,7 @@ for path, file in ((RESULTS, report), (RESOLUTION_RESULTS, resolution)):
 differ = {k for k in report["config"] if k not in ("models", "sizes") and report["config"][k] != resolution["config"][k]}
 assert not differ, f"the two files differ in more than models and sizes: {differ}"
 runs = report["runs"] + resolution["runs"]
-summary = {**task.summarize(report), **task.summarize(resolution)}  # mean and sample std (ddof=1) over seeds
+summary = {**study_task.summarize(report), **study_task.summarize(resolution)}  # mean and sample std (ddof=1) over seeds
 rows = [[name, f"{size} x {size}", s["miou"].mean, s["miou"].std,
          " ".join(f"{r['miou']:.3f}" for r in runs if (r["model"], r["size"]) == (name, size))]
         for (name, size), s in sorted(summary.items(), key=lambda kv: (task.MODELS.index(kv[0][0]), kv[0][1]))]
@@ -466,7 +467,7 @@ for n in ("segnet", "unet", "segcaps-pa"):
 # matrix products; the matrix-vote model has no long run yet.
 
 # %%
-long_run = study.load(LONG_RESULTS, study=task.STUDY)
+long_run = study.load(LONG_RESULTS, study=study_task.STUDY)
 print("from", LONG_RESULTS, "| command:", long_run["command"], "| code", long_run["provenance"]["code"],
       "| threads:", long_run["config"]["threads"])
 steps_ratio = long_run["config"]["steps"] / report["config"]["steps"]

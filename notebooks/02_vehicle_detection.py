@@ -74,12 +74,12 @@ from thesislib.data.image_io import tensor_to_image
 from thesislib.losses.yolo import build_targets
 from thesislib.metrics import images_per_second, mean_average_precision
 from thesislib.tasks import detection as task
-from thesislib.tasks import detection_ablation as ablation
+from thesislib.tasks import detection_study as study_task
 
 utils.seed_everything(SEED)
 utils.set_deterministic(True, threads=utils.default_threads())
 overrides = {} if WIDTH is None else {"width": WIDTH}
-proposed = ablation.THESIS_TABLE_4_7["YOLOv5-CBAM-Transformer"]  # (mAP@0.5 %, mAP@0.5:0.95 %, FPS)
+proposed = task.THESIS_TABLE_4_7["YOLOv5-CBAM-Transformer"]  # (mAP@0.5 %, mAP@0.5:0.95 %, FPS)
 glue("det_thesis_map50", proposed[0], display=False)
 glue("det_thesis_map50_95", proposed[1], display=False)
 glue("det_thesis_fps", proposed[2], display=False)
@@ -137,13 +137,13 @@ for name in [n for n in models.available() if n.startswith("yolov5s")]:
 # ### Light models (Table 5.1)
 #
 # Table 5.1 compares YOLOv5 with four light third-party YOLOs at their own input sizes. The
-# thesis' rows are printed from the library (`detection_ablation.THESIS_TABLE_5_1`); the
+# thesis' rows are printed from the library (`tasks.detection.THESIS_TABLE_5_1`); the
 # light YOLOs are **not re-implemented** here (YOLO-Fastest, ShuffleV2-YOLOv5, YOLOv4-tiny,
 # YOLOv3-tiny); the `ours` rows are counted by the code.
 
 # %%
 print(f"{'network':<22}{'input':>10}{'GFLOPs':>9}{'params (M)':>12}   source")
-for name, size, flops, params in ablation.THESIS_TABLE_5_1:
+for name, size, flops, params in task.THESIS_TABLE_5_1:
     source = "Table 5.1" + ("" if name == "YOLOv5" else ", not re-implemented")
     print(f"{name + (' (thesis)' if name == 'YOLOv5' else ''):<22}{f'{size}x{size}':>10}{flops:>9.2f}{params:>12.2f}"
           f"   {source}")
@@ -297,7 +297,7 @@ for name, r in results.items():
     print(f"{name:<18} mAP@0.5 {r['map50']:.3f}  mAP@0.5:0.95 {r['map50_95']:.3f}  "
           f"P {r['precision']:.3f}  R {r['recall']:.3f}")
 best = max(r["map50"] for r in results.values())
-lowest_thesis = min(row[0] for row in ablation.THESIS_TABLE_4_7.values()) / 100  # Table 4.7, mAPs_0.5
+lowest_thesis = min(row[0] for row in task.THESIS_TABLE_4_7.values()) / 100  # Table 4.7, mAPs_0.5
 glue("det_map_vs_thesis", "below" if best < lowest_thesis else "not below", display=False)
 losses = [r["loss"] for r in runs[MODELS[-1]].history if "loss" in r]
 assert losses[-1] < losses[0], "training must lower the loss"
@@ -364,7 +364,7 @@ for name, run in runs.items():
 # First, a two-step run of the same script proves it still works (its numbers mean nothing):
 
 # %%
-smoke = ablation.run_study(dataclasses.replace(ablation.DetectionStudy(), variants=("-cbam-tr",), seeds=(0,),
+smoke = study_task.run_study(dataclasses.replace(study_task.DetectionStudy(), variants=("-cbam-tr",), seeds=(0,),
                                                steps=2, batch_size=2, train_frames=4, val_frames=2,
                                                fps_iterations=1))
 print([(r["name"], r["params"]) for r in smoke["runs"]])
@@ -372,7 +372,7 @@ print([(r["name"], r["params"]) for r in smoke["runs"]])
 # %%
 if not Path(ABLATION_FILE).exists():
     print(f"{ABLATION_FILE} has not been generated yet: run the command above, then re-execute this page.")
-report = study.load(ABLATION_FILE, study=ablation.STUDY) if Path(ABLATION_FILE).exists() else smoke
+report = study.load(ABLATION_FILE, study=study_task.STUDY) if Path(ABLATION_FILE).exists() else smoke
 cfg = report["config"]
 print("command:", report["command"])
 print(f"budget: {cfg['steps']} steps of batch {cfg['batch_size']}, {cfg['optimizer']} lr {cfg['lr']}, "
@@ -382,22 +382,22 @@ if report is not smoke:
     print("machine:", report["provenance"]["platform"], "| torch", report["provenance"]["torch"])
 
 # %%
-rows = ablation.summary_rows(report)
+rows = study_task.summary_rows(report)
 print("thesis: Auckland frames, Colab's K80 (its FPS batch not stated); ours: SynthRoad, this CPU, FPS of one image at "
       f"{cfg['image_size'][0]} x {cfg['image_size'][1]}")
 print(f"{'method':<34}{'thesis mAP50':>13}{'50:95':>7}{'FPS':>5}{'ours mAP50':>15}{'ours 50:95':>15}{'FPS':>6}"
       f"{'Δ50 vs YOLOv5':>16}")
 for name in ("SSD", "YOLOv4"):
-    print(f"{name:<34}{ablation.THESIS_TABLE_4_7[name][0]:>13.2f}{ablation.THESIS_TABLE_4_7[name][1]:>7.2f}"
-          f"{ablation.THESIS_TABLE_4_7[name][2]:>5}{'not re-implemented':>30}")
+    print(f"{name:<34}{task.THESIS_TABLE_4_7[name][0]:>13.2f}{task.THESIS_TABLE_4_7[name][1]:>7.2f}"
+          f"{task.THESIS_TABLE_4_7[name][2]:>5}{'not re-implemented':>30}")
 for r in rows:
-    thesis = ablation.THESIS_TABLE_4_7.get(r["thesis_name"], (float("nan"),) * 3)
+    thesis = task.THESIS_TABLE_4_7.get(r["thesis_name"], (float("nan"),) * 3)
     delta = f"{r['delta_map50']:+.3f}±{r['delta_map50_std']:.3f}" if r["variant"] else ""
     print(f"{r['thesis_name']:<34}{thesis[0]:>13.2f}{thesis[1]:>7.2f}{thesis[2]:>5.0f}"
           f"{r['map50']:>9.3f}±{r['map50_std']:.3f}{r['map50_95']:>9.3f}±{r['map50_95_std']:.3f}{r['fps']:>6.0f}"
           f"{delta:>16}")
 print("\nΔ mAP@0.5, paired with plain YOLOv5 of the same seed:")
-verdicts = {r["thesis_name"]: ablation.paired_verdict(r["delta_map50"], r["delta_map50_std"]) for r in rows[1:]}
+verdicts = {r["thesis_name"]: study_task.paired_verdict(r["delta_map50"], r["delta_map50_std"]) for r in rows[1:]}
 for r in rows[1:]:
     name = r["thesis_name"]
     print(f"  {name:<34} {r['delta_map50']:+.3f} ± {r['delta_map50_std']:.3f}: {verdicts[name]}")
@@ -416,7 +416,7 @@ _ = viz.detection.plot_ablation(rows)
 # mAPs_0.5, printed below beside the spread our seeds give the same difference):
 
 # %%
-thesis_gaps = ablation.thesis_gaps()
+thesis_gaps = task.thesis_gaps()
 spread = {r["thesis_name"]: 100 * r["delta_map50_std"] for r in rows[1:]}
 print(f"{'variant':<26}{'thesis gap (points)':>20}{'our seed spread (points)':>26}")
 for name, gap in thesis_gaps.items():
@@ -426,7 +426,7 @@ glue("det_thesis_gaps_within", f"{len(within)} of the {len(thesis_gaps)}", displ
 glue("det_thesis_gaps_conclusion", "at this budget none of the thesis' gaps could be told from the noise of a seed"
      if len(within) == len(thesis_gaps) else "at this budget only the thesis' larger gaps would stand out", display=False)
 print(f"thesis gaps smaller than twice our spread: {len(within)} of {len(thesis_gaps)}")
-table = ablation.THESIS_TABLE_4_7
+table = task.THESIS_TABLE_4_7
 for column, key in ((0, "det_thesis_tr_gains_50"), (1, "det_thesis_tr_gains_50_95")):
     gains = {a: table[f"YOLOv5-{a}-Transformer"][column] - table[f"YOLOv5-{a}"][column] for a in ("CA", "SE", "CBAM")}
     print(f"Table 4.7, {('mAPs_0.5', 'mAPs_0.5:0.95')[column]} gained by adding the Transformer:",
@@ -446,7 +446,7 @@ for column, key in ((0, "det_thesis_tr_gains_50"), (1, "det_thesis_tr_gains_50_9
 # batch-16 row {glue:text}`det_cbam_verdict`. Printed from the library's copies of both tables:
 
 # %%
-check = ablation.table_4_7_vs_5_3()
+check = task.table_4_7_vs_5_3()
 print(f"Table 4.7, YOLOv5-CBAM, mAPs_0.5 at batch 16:   {check['table_4_7']:.1f}")
 print(f"Table 5.3, best cell of the batch-16 row:       {check['table_5_3_batch16_best']:.1f}")
 print(f"Table 5.3, best cell overall:                   {check['table_5_3_best']:.1f} "
@@ -454,7 +454,7 @@ print(f"Table 5.3, best cell overall:                   {check['table_5_3_best']
 glue("det_cbam_verdict", ("never reaches Table 4.7's value, which Table 5.3 gives only at batch size "
                           f"{check['table_5_3_best_batch']}") if check["table_5_3_batch16_best"] < check["table_4_7"]
      else "reaches Table 4.7's value", display=False)
-best_5_2 = max(ablation.THESIS_TABLE_5_2[16])
+best_5_2 = max(task.THESIS_TABLE_5_2[16])
 print(f"Table 5.2, YOLOv5-CBAM-Transformer, batch 16:   {best_5_2:.1f} (Table 4.7: {proposed[0]:.1f})")
 
 # %% [markdown]

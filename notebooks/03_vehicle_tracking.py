@@ -79,7 +79,7 @@ from thesislib.metrics import clear_mot, ope_curves
 from thesislib.models.siamrpn import SiamRPNConfig
 from thesislib.tasks import detection as detection_task
 from thesislib.tasks import tracking as task
-from thesislib.tasks.detection_ablation import THESIS_TABLE_4_7
+from thesislib.tasks.detection import THESIS_TABLE_4_7
 from thesislib.tracking import SiamRPNTracker, hungarian
 from thesislib.tracking.hungarian import format_step
 

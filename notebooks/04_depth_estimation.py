@@ -47,7 +47,7 @@ N_TRAIN, N_TEST = (3500, 1500) if FULL else (800, 30)
 STEPS = 30 * 3500 if FULL else 1000
 BATCH, LR = (1, 1e-4) if FULL else (4, 2e-3)
 # The thesis names no schedule; the CPU run warms up over 5 % of the steps, then decays along a cosine
-# to 5 % of the rate (task.DepthStudy's defaults); the full setting keeps the thesis' constant rate.
+# to 5 % of the rate (study_task.DepthStudy's defaults); the full setting keeps the thesis' constant rate.
 SCHEDULE = dict(lr_schedule="constant", warmup_fraction=0.0) if FULL else dict()
 EVAL_EVERY = 3500 * 5 if FULL else 250  # the Table 4.5 sweep: scores at several budgets
 LOSS = "log_l1"
@@ -69,6 +69,7 @@ from thesislib.models import swin
 from thesislib.models.swin_convert import convert_timm_swin
 from torchvision.models import densenet169
 from thesislib.tasks import depth as task
+from thesislib.tasks import depth_study as study_task
 from thesislib import study  # the results file's loader and the book's one rule for a gap over seeds
 
 utils.seed_everything(SEED)
@@ -201,7 +202,7 @@ fig = viz.depth.show_depth_comparison(test_set.rgb(0), example["depth"][0].numpy
 # %% tags=["nbval-ignore-output"]
 histories, trained, seconds = {}, {}, {}
 # the page's budget is a one-seed study's: the same translation into the engine's settings
-page = task.DepthStudy(models=MODELS, seeds=(SEED,), steps=STEPS, eval_every=EVAL_EVERY, size=SIZE,
+page = study_task.DepthStudy(models=MODELS, seeds=(SEED,), steps=STEPS, eval_every=EVAL_EVERY, size=SIZE,
                        n_train=N_TRAIN, n_test=N_TEST, batch_size=BATCH, lr=LR, loss=LOSS, **SCHEDULE)
 runs = {name: page.run_config(name, SEED, progress=True) for name in MODELS}
 name = MODELS[0]
@@ -299,7 +300,7 @@ for name, history in histories.items():
 ablation = study.load("../results/depth_ablation.json", study="depth")
 print("command:", ablation["command"])
 print("settings:", {k: ablation["config"][k] for k in ("seeds", "steps", "size", "n_train", "lr")})
-summary = task.summarize(ablation["runs"])
+summary = study_task.summarize(ablation["runs"])
 print(f"{'model':<20}{'step':>6}" + "".join(f"{k:>16}" for k in ("train_loss",) + DEPTH_METRICS))
 for (name, step), stats in sorted(summary.items()):
     print(f"{name:<20}{step:>6}" + "".join(f"{s.mean:9.3f} ± {s.std:.3f}" for s in stats.values()))
@@ -313,7 +314,7 @@ for (name, step), stats in sorted(summary.items()):
 def gap_lines(model, reference):
     """Print the seed-paired abs_rel gaps per step; return their verdicts."""
     verdicts = {}
-    for step, gap in task.paired_gaps(ablation["runs"], model, reference).items():
+    for step, gap in study_task.paired_gaps(ablation["runs"], model, reference).items():
         verdicts[step] = study.verdict(gap.delta, gap.std)
         print(f"  step {step:>5}: {gap.delta:+.3f} ± {gap.std:.3f} over {gap.seeds} seeds, {verdicts[step]}")
     return verdicts
@@ -330,8 +331,8 @@ skips = gap_lines("swin-depth-n-skips", "swin-depth-n")
 
 # %%
 last = max(rank)
-rank_mean = task.paired_gaps(ablation["runs"], "swin-depth-n-skips", "densedepth-n")[last].delta
-skips_mean = task.paired_gaps(ablation["runs"], "swin-depth-n-skips", "swin-depth-n")[last].delta
+rank_mean = study_task.paired_gaps(ablation["runs"], "swin-depth-n-skips", "densedepth-n")[last].delta
+skips_mean = study_task.paired_gaps(ablation["runs"], "swin-depth-n-skips", "swin-depth-n")[last].delta
 glue("dep_rank_verdict", f"{'behind' if rank_mean > 0 else 'ahead of'} the small DenseDepth at step {last}, "
      f"and the gap is larger than twice its spread at {standing_out(rank)} of the {len(rank)} evaluated steps",
      display=False)
@@ -351,9 +352,9 @@ print(f"at step {last}: Swin + skips vs DenseDepth {rank_mean:+.3f}, Swin + skip
 import tempfile
 
 with tempfile.TemporaryDirectory() as tmp:
-    short = task.run_study(task.DepthStudy(models=MODELS, seeds=(0,), steps=2, eval_every=1, size=(64, 96),
+    short = study_task.run_study(study_task.DepthStudy(models=MODELS, seeds=(0,), steps=2, eval_every=1, size=(64, 96),
                                            n_train=8, n_test=2), Path(tmp) / "short.json")
-short_rows = task.evaluation_rows(short["runs"])
+short_rows = study_task.evaluation_rows(short["runs"])
 print(f"{len(short_rows)} rows: models {sorted({r['model'] for r in short_rows})}, "
       f"steps {sorted({r['step'] for r in short_rows})}")
 

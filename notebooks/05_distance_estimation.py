@@ -81,14 +81,14 @@ from thesislib.data.detection import DetectionDataset, collate_detection, kitti_
 from thesislib.data.image_io import tensor_to_image
 from thesislib.losses.yolo import DISTANCE_TERMS, YOLOLoss, YOLOLossConfig
 from thesislib.tasks import distance as task
-from thesislib.tasks import distance_ablation as ablation
+from thesislib.tasks import distance_study as study_task
 
 utils.seed_everything(SEED)
 utils.set_deterministic(True, threads=utils.default_threads())
 overrides = {} if WIDTH is None else {"width": WIDTH}
 # The thesis' numbers the prose quotes, from the library's tables (Table 4.9, column RMSE).
-glue("dist_thesis_4_9_cbam_tr", ablation.THESIS_TABLE_4_9["YOLOv7-CBAM-Transformer"], display=False)
-glue("dist_thesis_4_9_v7", ablation.THESIS_TABLE_4_9["YOLOv7"], display=False)
+glue("dist_thesis_4_9_cbam_tr", task.THESIS_TABLE_4_9["YOLOv7-CBAM-Transformer"], display=False)
+glue("dist_thesis_4_9_v7", task.THESIS_TABLE_4_9["YOLOv7"], display=False)
 for key, field in (("lr", "lr"), ("batch", "batch_size"), ("steps", "max_steps")):  # §4.1.4, task.THESIS_TRAIN
     glue(f"dist_thesis_{key}", getattr(task.THESIS_TRAIN, field), display=False)
 
@@ -141,7 +141,7 @@ assert rel < 1e-4
 print(f"{'model':<12}{'params (train)':>16}{'params (fused)':>16}{'GFLOPs':>8}   Table 5.4: Parameter, Flops, "
       "Precision, Recall, mAP@0.5, mAP@0.5:0.95")
 counted = {}
-for name, thesis in ablation.THESIS_TABLE_5_4.items():
+for name, thesis in task.THESIS_TABLE_5_4.items():
     net = models.create(name, num_classes=80).eval()
     train_form = utils.count_parameters(net)
     net.fuse()
@@ -149,9 +149,9 @@ for name, thesis in ablation.THESIS_TABLE_5_4.items():
     counted[name] = (round(train_form / 1e6, 1), round(utils.count_parameters(net) / 1e6, 1), round(flops / 1e9, 1))
     print(f"{name:<12}{train_form:>16,}{utils.count_parameters(net):>16,}{flops / 1e9:>8.1f}   "
           f"{thesis[0]} M, {thesis[1]} G, {thesis[2]} %, {thesis[3]} %, {thesis[4]} %, {thesis[5]} %")
-agree = {form: [n for n, c in counted.items() if c[i] == ablation.THESIS_TABLE_5_4[n][0]]
+agree = {form: [n for n, c in counted.items() if c[i] == task.THESIS_TABLE_5_4[n][0]]
          for i, form in enumerate(("training", "fused"))}
-flop_gaps = [round(c[2] - ablation.THESIS_TABLE_5_4[n][1], 1) for n, c in counted.items()]
+flop_gaps = [round(c[2] - task.THESIS_TABLE_5_4[n][1], 1) for n, c in counted.items()]
 params_verdict = (f"the fused counts equal Table 5.4's Parameter column for {len(agree['fused'])} of "
                   f"{len(counted)} models, the training forms for {len(agree['training'])}")
 flops_verdict = (f"our GFLOPs differ from its Flops column by {min(flop_gaps):+.1f} to {max(flop_gaps):+.1f} G"
@@ -300,7 +300,7 @@ largest = max(("box", "obj", "distance"), key=last.get)
 glue("dist_largest_end", "is still the largest" if largest == "distance"
      else f"is no longer the largest ({largest} is)", display=False)
 glue("dist_params", utils.count_parameters(run.model), display=False)
-glue("dist_params_ratio", ablation.THESIS_TABLE_5_4["yolov7"][0] * 1e6 / utils.count_parameters(run.model),
+glue("dist_params_ratio", task.THESIS_TABLE_5_4["yolov7"][0] * 1e6 / utils.count_parameters(run.model),
      display=False)
 # The ceiling sits between the variants over kernels and threads (0.82-0.95) and the run with
 # half the steps (1.85; results/notebook_variants.json). It is a normalised-term value: the
@@ -436,7 +436,7 @@ for key in ("learnt", "pinhole_height", "pinhole_ground"):
 # ## Tables 4.9, 4.10 and 5.6: the variants at an equal budget
 #
 # Training YOLOv7, -CBAM and -CBAM-Transformer for several seeds does not fit in this
-# notebook, so the distance study (`tasks.distance_ablation`, through `thesislib.study`) does it
+# notebook, so the distance study (`tasks.distance_study`, through `thesislib.study`) does it
 # and writes `results/distance_ablation.json` with the exact command, seeds, versions, machine
 # and the code that produced it:
 #
@@ -447,13 +447,13 @@ for key in ("learnt", "pinhole_height", "pinhole_ground"):
 # First, a two-step run of the same study proves it still works (its numbers mean nothing):
 
 # %%
-smoke = ablation.run_study(ablation.DistanceStudy(variants=("-cbam-tr",), seeds=(0,), steps=2, batch_size=2,
+smoke = study_task.run_study(study_task.DistanceStudy(variants=("-cbam-tr",), seeds=(0,), steps=2, batch_size=2,
                                                   train_frames=4, val_frames=2))
 print([(r["name"], r["params"]) for r in smoke["runs"]])
 
 
 # %%
-report = study.load(ABLATION_FILE, study=ablation.STUDY)  # a missing file stops the page
+report = study.load(ABLATION_FILE, study=study_task.STUDY)  # a missing file stops the page
 cfg = report["config"]
 print("command:", report["command"])
 print(f"budget: {cfg['steps']} steps of batch {cfg['batch_size']}, {cfg['optimizer']} lr {cfg['lr']}, "
@@ -468,16 +468,16 @@ print("ours: RMSE (m) at the true boxes, mean ± std over seeds, and the mean of
       " pinhole: box height on the same boxes")
 print(f"{'method':<24}{'4.9':>7}{'0-10m':>7}{'10-20m':>7}{'>20m':>7}{'Avg':>7}  {'ours RMSE':>11}"
       f"{'0-10m':>7}{'10-20m':>7}{'>20m':>7}{'mean':>7}{'pinhole':>8}{'mAP50':>7}")
-for r in ablation.summary_rows(report):
-    thesis = (ablation.THESIS_TABLE_4_9.get(r["thesis_name"], float("nan")),
-              *ablation.THESIS_TABLE_5_6.get(r["thesis_name"], (float("nan"),) * 4))
+for r in study_task.summary_rows(report):
+    thesis = (task.THESIS_TABLE_4_9.get(r["thesis_name"], float("nan")),
+              *task.THESIS_TABLE_5_6.get(r["thesis_name"], (float("nan"),) * 4))
     ours = "".join(f"{v:>7.2f}" for v in (*r["rmse_bins"], np.mean(r["rmse_bins"])))
     print(f"{r['thesis_name']:<24}" + "".join(f"{v:>7.3f}" for v in thesis)
           + f"  {r['rmse']:>5.2f}±{r['rmse_std']:<5.2f}{ours}{r['pinhole']:>8.2f}{r['map50']:>7.3f}")
 print("\npaired with the plain model of the same seed (ranging RMSE, m):")
-for r in ablation.summary_rows(report)[1:]:
+for r in study_task.summary_rows(report)[1:]:
     print(f"  {r['thesis_name']:<26} {r['delta_rmse']:+.2f} ± {r['delta_rmse_std']:.2f}  "
-          f"({ablation.verdict(r['delta_rmse'], r['delta_rmse_std'])})")
+          f"({study_task.verdict(r['delta_rmse'], r['delta_rmse_std'])})")
 
 # %% [markdown]
 # The thesis' tables do not agree on its headline model. The check below, on the library's
@@ -492,7 +492,7 @@ for r in ablation.summary_rows(report)[1:]:
 # the thesis' way).
 
 # %%
-checks = ablation.thesis_average_check()
+checks = task.thesis_average_check()
 for r in checks:
     print(f"{r['name']:<26} mean of Table 5.6's ranges {r['bins_mean']:.3f}, its Average {r['average_5_6']:.3f}, "
           f"Table 4.9 {'-' if r['table_4_9'] is None else format(r['table_4_9'], '.3f')}: "
@@ -504,7 +504,7 @@ glue("dist_thesis_4_9_is_mean", "equals" if all(r["table_4_9"] == r["bins_mean"]
      else "does not equal", display=False)
 glue("dist_thesis_cbam_tr_mean", cbam_tr["bins_mean"], display=False)
 glue("dist_thesis_cbam_tr_avg", cbam_tr["average_5_6"], display=False)
-t49, t56 = ablation.THESIS_TABLE_4_9, ablation.THESIS_TABLE_5_6
+t49, t56 = task.THESIS_TABLE_4_9, task.THESIS_TABLE_5_6
 for key, gain in (("cbam_4_9", t49["YOLOv7"] - t49["YOLOv7-CBAM"]),
                   ("cbam_tr_4_9", t49["YOLOv7"] - t49["YOLOv7-CBAM-Transformer"]),
                   ("cbam_tr_5_6", t56["YOLOv7"][3] - t56["YOLOv7-CBAM-Transformer"][3])):
@@ -541,8 +541,8 @@ for key, gain in (("cbam_4_9", t49["YOLOv7"] - t49["YOLOv7-CBAM"]),
 SETTINGS = {"normalised, omega 100": (ABLATION_FILE, "normalised", 100.0),
             "normalised, omega 1": (GAIN1_FILE, "normalised", 1.0),
             "metres, omega 100": (METRES_FILE, "metres", 100.0)}
-setting_reports = {label: study.load(path, study=ablation.STUDY) for label, (path, _, _) in SETTINGS.items()}
-setting_rows = ablation.compare_settings(setting_reports, reference="normalised, omega 100")
+setting_reports = {label: study.load(path, study=study_task.STUDY) for label, (path, _, _) in SETTINGS.items()}
+setting_rows = study_task.compare_settings(setting_reports, reference="normalised, omega 100")
 print(f"{'setting':<24}{'ranging RMSE (m)':>17}{'vs first':>17}{'mAP@0.5':>16}{'vs first':>18}{'matched':>9}")
 for r in setting_rows:
     assert (r["distance_term"], r["distance_gain"]) == SETTINGS[r["label"]][1:], f"{r['label']}: another setting"

@@ -8,7 +8,7 @@ from thesislib import cli
 from thesislib.checkpoint import latest_checkpoint
 from thesislib.data.paths import sample_path
 from thesislib.tasks import depth as task
-from thesislib.tasks import depth_cli
+from thesislib.tasks import depth_cli, depth_study
 
 TINY = """\
 model: densedepth-n
@@ -78,4 +78,4 @@ def test_another_chapters_checkpoint_is_refused(tmp_path, capsys):
 
 def test_the_verbs_are_the_contract():
     assert [v.name for v in depth_cli.VERBS] == ["train", "eval", "study"]
-    assert depth_cli.VERBS[0].config is task.DepthTrainConfig and depth_cli.VERBS[2].config is task.DepthStudy
+    assert depth_cli.VERBS[0].config is task.DepthTrainConfig and depth_cli.VERBS[2].config is depth_study.DepthStudy

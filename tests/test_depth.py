@@ -19,6 +19,7 @@ from thesislib.metrics.depth import DEPTH_METRICS, DepthErrorAccumulator, depth_
 from thesislib.models.depth import DenseNetEncoder, SwinDepth, SwinDepthConfig, ThesisDecoder
 from thesislib.study import StudyError
 from thesislib.tasks import depth as task
+from thesislib.tasks import depth_study as study_task
 
 MIN_DEPTH, MAX_DEPTH = 1e-3, 80.0
 
@@ -256,7 +257,7 @@ def test_decoder_variants_are_registered_names():
                              ("swin-depth-n", "swin-depth-n-skips", "swin-depth-n-skips-no-deconv-relu"))
     assert (plain.skips, skips.skips, written.skips) == (False, True, True)
     assert plain.deconv_relu and skips.deconv_relu and not written.deconv_relu
-    assert set(task.DepthStudy().models) <= set(models.available(task="depth"))
+    assert set(study_task.DepthStudy().models) <= set(models.available(task="depth"))
     for bad in (dict(model="swin-depth-n+skips"), dict(model="unet"), dict(loss="l3"), dict(size=(64, 100))):
         with pytest.raises(ConfigError, match=next(iter(bad))):
             task.DepthTrainConfig(**bad)
@@ -264,7 +265,7 @@ def test_decoder_variants_are_registered_names():
 
 def test_study_train_config_is_the_old_run_ablation_one():
     # run_ablation's TrainConfig before the study pipeline, field by field (warm-up max_steps // 20)
-    cfg = task.DepthStudy()
+    cfg = study_task.DepthStudy()
     for steps, eval_every in ((2400, 600), (1000, 250), (2, 1), (7, 0)):
         run = dataclasses.replace(cfg, steps=steps, eval_every=eval_every).run_config("densedepth-n", 2)
         old = TrainConfig(max_steps=steps, batch_size=4, lr=2e-3, lr_schedule="cosine", warmup_steps=steps // 20,
@@ -277,42 +278,42 @@ def test_study_train_config_is_the_old_run_ablation_one():
     assert cfg.run_config("swin-depth-n", 0, checkpoint_dir="ck").train.resume
 
 
-TINY_STUDY = task.DepthStudy(models=("densedepth-n", "swin-depth-n-skips"), seeds=(0, 1), steps=2, eval_every=1,
+TINY_STUDY = study_task.DepthStudy(models=("densedepth-n", "swin-depth-n-skips"), seeds=(0, 1), steps=2, eval_every=1,
                              size=(64, 96), n_train=4, n_test=2, batch_size=2)
 
 
 def test_study_writes_resumes_and_summarizes(tmp_path, monkeypatch):
     out = tmp_path / "depth.json"
-    first = task.run_study(dataclasses.replace(TINY_STUDY, seeds=(0,)), out)
+    first = study_task.run_study(dataclasses.replace(TINY_STUDY, seeds=(0,)), out)
     with pytest.raises(StudyError, match="config"):  # another config: nothing overwritten
-        task.run_study(TINY_STUDY, out)
+        study_task.run_study(TINY_STUDY, out)
     out.unlink()
-    task.run_study(TINY_STUDY, out)
+    study_task.run_study(TINY_STUDY, out)
     trained = []
     real_train = task.train
     monkeypatch.setattr(task, "train", lambda config, *a: trained.append(config) or real_train(config, *a))
-    report = task.run_study(TINY_STUDY, out)  # every run in the file: nothing retrained
+    report = study_task.run_study(TINY_STUDY, out)  # every run in the file: nothing retrained
     assert trained == [] and report["runs"] == study.load(out, study="depth")["runs"]
     assert [(r["model"], r["seed"]) for r in report["runs"]] == [
         ("densedepth-n", 0), ("densedepth-n", 1), ("swin-depth-n-skips", 0), ("swin-depth-n-skips", 1)]
     assert [e["step"] for e in report["runs"][0]["evaluations"]] == [1, 2]
     assert report["runs"][0]["evaluations"] == first["runs"][0]["evaluations"]  # a seed repeats its run
     assert report["common"]["parameters"]["densedepth-n"] == utils.count_parameters(models.create("densedepth-n"))
-    summary = task.summarize(report["runs"])
+    summary = study_task.summarize(report["runs"])
     assert set(summary) == {(m, s) for m in TINY_STUDY.models for s in (1, 2)}
     values = [r["evaluations"][1]["abs_rel"] for r in report["runs"][:2]]
     assert summary[("densedepth-n", 2)]["abs_rel"] == (np.mean(values), np.std(values, ddof=1), 2)
-    gaps = task.paired_gaps(report["runs"], "swin-depth-n-skips", "densedepth-n")
+    gaps = study_task.paired_gaps(report["runs"], "swin-depth-n-skips", "densedepth-n")
     assert list(gaps) == [1, 2] and gaps[2].seeds == 2
 
 
 def test_paired_gaps_pair_by_seed():
     runs = [dict(model=m, seed=s, evaluations=[dict(step=10, abs_rel=v)])
             for m, s, v in [("a", 0, 0.30), ("a", 1, 0.20), ("b", 0, 0.25), ("b", 1, 0.10), ("b", 2, 0.9)]]
-    gap = task.paired_gaps(runs, "a", "b")[10]
+    gap = study_task.paired_gaps(runs, "a", "b")[10]
     assert gap.seeds == 2 and gap.delta == pytest.approx(0.075) and gap.std == pytest.approx(np.std([0.05, 0.10], ddof=1))
     with pytest.raises(ValueError, match="both"):
-        task.paired_gaps(runs, "a", "c")
+        study_task.paired_gaps(runs, "a", "c")
 
 
 def test_thesis_depth_tables():

@@ -10,7 +10,7 @@ from thesislib.data import SynthRoad
 from thesislib.data.detection import DetectionDataset, collate_detection, letterbox
 from thesislib.data.image_io import write_image
 from thesislib.engine import TrainConfig
-from thesislib.tasks.detection_ablation import DetectionStudy, summary_rows
+from thesislib.tasks.detection_study import DetectionStudy, summary_rows
 
 
 @pytest.fixture(scope="module")

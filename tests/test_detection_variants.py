@@ -7,7 +7,8 @@ from thesislib import models, utils
 from thesislib.models.attention import CBAM, CoordAttention
 from thesislib.models.yolo_head import C3STR
 from thesislib.models.yolov5 import TRANSFORMER_AT, YOLOv5, YOLOv5Config
-from thesislib.tasks import detection_ablation as ablation
+from thesislib.tasks import detection as detection_task
+from thesislib.tasks import detection_study
 
 
 def _swin_layers(model):
@@ -44,10 +45,10 @@ def test_transformer_at_is_checked():
 
 def test_thesis_tables_of_the_chapter():
     # every Table 4.7 row our ablation trains has a thesis row, and Table 5.1 holds six networks
-    assert set(ablation.VARIANTS.values()) - set(ablation.THESIS_TABLE_4_7) == {"YOLOv5-SE (in every backbone C3)"}
-    assert len(ablation.THESIS_TABLE_5_1) == 6
-    for table in (ablation.THESIS_TABLE_5_2, ablation.THESIS_TABLE_5_3):
+    assert set(detection_study.VARIANTS.values()) - set(detection_task.THESIS_TABLE_4_7) == {"YOLOv5-SE (in every backbone C3)"}
+    assert len(detection_task.THESIS_TABLE_5_1) == 6
+    for table in (detection_task.THESIS_TABLE_5_2, detection_task.THESIS_TABLE_5_3):
         assert set(table) == {4, 8, 16, 32}
-        assert all(len(row) == len(ablation.TABLE_5_2_EPOCHS) for row in table.values())
+        assert all(len(row) == len(detection_task.TABLE_5_2_EPOCHS) for row in table.values())
     # the thesis' own numbers: Table 5.2's best cell is Table 4.7's proposed row
-    assert max(ablation.THESIS_TABLE_5_2[16]) == ablation.THESIS_TABLE_4_7["YOLOv5-CBAM-Transformer"][0]
+    assert max(detection_task.THESIS_TABLE_5_2[16]) == detection_task.THESIS_TABLE_4_7["YOLOv5-CBAM-Transformer"][0]

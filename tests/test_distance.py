@@ -345,7 +345,7 @@ def test_study_runs_train_as_the_old_ablation_config_did():
     import dataclasses
 
     from thesislib.engine import TrainConfig
-    from thesislib.tasks.distance_ablation import DistanceStudy
+    from thesislib.tasks.distance_study import DistanceStudy
 
     for steps, progress in ((400, False), (400, True), (1, False), (1000, False)):
         cfg = DistanceStudy(steps=steps)
@@ -360,40 +360,38 @@ def test_study_runs_train_as_the_old_ablation_config_did():
 def _report(gain, term, rmse, map50, steps=400):
     import dataclasses
 
-    from thesislib.tasks import distance_ablation as ablation
+    from thesislib.tasks import distance_study
 
-    config = dict(dataclasses.asdict(ablation.DistanceStudy()), distance_gain=gain, distance_term=term, steps=steps,
+    config = dict(dataclasses.asdict(distance_study.DistanceStudy()), distance_gain=gain, distance_term=term, steps=steps,
                   variants=[""], seeds=[0, 1, 2])
     return dict(config=config, runs=[dict(variant="", seed=s, map50=m, count=10, ranging=dict(learnt=dict(rmse=r)))
                                      for s, (r, m) in enumerate(zip(rmse, map50))])
 
 
 def test_compare_settings_pairs_seeds_and_checks_the_budget():
-    from thesislib.tasks import distance_ablation as ablation
+    from thesislib.tasks import distance_study
 
     reports = {"normalised": _report(100.0, "normalised", [10.0, 11.0, 12.0], [0.1, 0.2, 0.3]),
                "metres": _report(100.0, "metres", [13.0, 14.1, 14.9], [0.1, 0.25, 0.3])}
-    rows = {r["label"]: r for r in ablation.compare_settings(reports, "normalised")}
+    rows = {r["label"]: r for r in distance_study.compare_settings(reports, "normalised")}
     assert rows["normalised"]["distance_term"] == "normalised" and rows["metres"]["distance_term"] == "metres"
     assert rows["metres"]["rmse"] == pytest.approx(14.0) and rows["metres"]["delta_rmse"] == pytest.approx(3.0)
     assert rows["metres"]["delta_rmse_std"] == pytest.approx(np.std([3.0, 3.1, 2.9], ddof=1))
     assert rows["metres"]["rmse_verdict"] == "larger than twice its spread"
     assert rows["metres"]["map50_verdict"] == "within twice its spread over seeds"  # +0, +0.05, +0
-    assert ablation.verdict(1.0, float("nan")) == "one seed"
+    assert distance_study.verdict(1.0, float("nan")) == "one seed"
     assert rows["metres"]["rmse_change"] == "is higher by more than twice its spread over seeds"
     assert rows["metres"]["map50_change"] == "moves by no more than twice its spread over seeds"
-    assert ablation.describe_change(-1.0, 0.1).startswith("is lower")
+    assert distance_study.describe_change(-1.0, 0.1).startswith("is lower")
     assert rows["normalised"]["rmse_change"] == "the reference"
     with pytest.raises(ValueError, match="steps"):
-        ablation.compare_settings(dict(reports, short=_report(1.0, "normalised", [1, 2, 3], [0, 0, 0], steps=40)), "normalised")
+        distance_study.compare_settings(dict(reports, short=_report(1.0, "normalised", [1, 2, 3], [0, 0, 0], steps=40)), "normalised")
     with pytest.raises(ValueError, match="reference"):
-        ablation.compare_settings(reports, "omega")
+        distance_study.compare_settings(reports, "omega")
 
 
 def test_thesis_tables_disagree_only_on_cbam_transformer():
-    from thesislib.tasks import distance_ablation as ablation
-
-    rows = {r["name"]: r for r in ablation.thesis_average_check()}
+    rows = {r["name"]: r for r in task.thesis_average_check()}
     assert [n for n, r in rows.items() if not r["agrees"]] == ["YOLOv7-CBAM-Transformer"]
     # Table 4.9 (3.701) is the mean of Table 5.6's three ranges; Table 5.6's Average says 3.872.
     assert rows["YOLOv7-CBAM-Transformer"]["bins_mean"] == rows["YOLOv7-CBAM-Transformer"]["table_4_9"] == 3.701

@@ -15,6 +15,7 @@ from thesislib.data.segmentation import (Augment, SegmentationDataset, camvid_se
 from thesislib.engine import TrainConfig
 from thesislib.models.capsule_layers import ConvCapsule, dynamic_routing, matrix_votes, psquash, squash, vs_routing
 from thesislib.tasks import segmentation as task
+from thesislib.tasks import segmentation_study as study_task
 
 NAMES = ("segcaps-pa", "segcaps-pa-linear", "capvec-vs", "capvec-vs-coord", "capvec-dr", "unet", "segnet")
 
@@ -365,7 +366,7 @@ def test_train_records_test_loss_curve():
 def test_study_train_config_is_the_old_one_field_by_field():
     """The study's budget turns into exactly the TrainConfig the ablation built by hand
     before ``study.Budget`` (so the regenerated files repeat the old runs bit for bit)."""
-    cfg = task.SegmentationStudy()
+    cfg = study_task.SegmentationStudy()
     old = TrainConfig(max_steps=450, batch_size=1, lr=1e-2, optimizer="adam", lr_schedule="cosine",
                       warmup_steps=round(0.05 * 450), final_lr_ratio=0.05, seed=2, progress=False, log_every=10)
     new = cfg.train_config(2, log_every=10, progress=False)
@@ -377,12 +378,12 @@ def test_study_train_config_is_the_old_one_field_by_field():
 
 def test_study_config_checks_its_models():
     with pytest.raises(ValueError, match="yolov5n"):
-        task.SegmentationStudy(models=("unet", "yolov5n"))
-    assert task.SegmentationStudy(models=["unet"], seeds=[0], sizes=[16], threads=1).models == ("unet",)
+        study_task.SegmentationStudy(models=("unet", "yolov5n"))
+    assert study_task.SegmentationStudy(models=["unet"], seeds=[0], sizes=[16], threads=1).models == ("unet",)
 
 
 def _tiny_study(**changes):
-    return task.SegmentationStudy(models=("segnet",), seeds=(0, 1), sizes=(16,), train_frames=2, test_frames=1,
+    return study_task.SegmentationStudy(models=("segnet",), seeds=(0, 1), sizes=(16,), train_frames=2, test_frames=1,
                                   steps=4, threads=1, **changes)
 
 
@@ -400,19 +401,19 @@ def test_study_runs_with_its_rate_schedule_and_resumes(monkeypatch, tmp_path):
     monkeypatch.setattr(task, "train", recording_train)
     out, cfg = tmp_path / "study.json", _tiny_study()
     with pytest.raises(KeyboardInterrupt):
-        task.run_study(cfg, out)
+        study_task.run_study(cfg, out)
     first = study.load(out, study="segmentation")
     assert [(r["model"], r["size"], r["seed"]) for r in first["runs"]] == [("segnet", 16, 0)]
     assert (calls[0].batch_size, calls[0].lr_schedule, calls[0].warmup_steps, calls[0].final_lr_ratio) == \
         (1, "cosine", 0, 0.05)
     calls.clear()
     interrupt["at"] = None
-    report = task.run_study(cfg, out)
+    report = study_task.run_study(cfg, out)
     assert [c.seed for c in calls] == [1]  # seed 0 was not trained again
     assert [r["seed"] for r in report["runs"]] == [0, 1] and report["runs"][0] == first["runs"][0]
     assert report["config"]["threads"] == 1 and report["common"]["classes"] == list(task.SEMANTIC_CLASSES)
-    summary = task.summarize(study.load(out, study="segmentation"))[("segnet", 16)]
+    summary = study_task.summarize(study.load(out, study="segmentation"))[("segnet", 16)]
     assert summary["miou"].n == 2 and 0 <= summary["miou"].mean <= 1 and summary["miou"].std >= 0
     assert set(summary) == {"miou", *task.SEMANTIC_CLASSES}
     with pytest.raises(study.StudyError, match="steps"):  # another budget never mixes into the file
-        task.run_study(dataclasses.replace(cfg, steps=5), out)
+        study_task.run_study(dataclasses.replace(cfg, steps=5), out)

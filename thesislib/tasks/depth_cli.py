@@ -15,7 +15,7 @@ its fields with their defaults):
   rebuilds the model from the checkpoint (``models.load``) and prints the KITTI metrics
   averaged per image (Garg crop by default, 80 m cap); without ``--data``, on SynthRoad's
   held-out frames.
-* ``depth study --out results/depth_ablation.json`` (:class:`~thesislib.tasks.depth.DepthStudy`)
+* ``depth study --out results/depth_ablation.json`` (:class:`~thesislib.tasks.depth_study.DepthStudy`)
   runs the seeds × models × steps sweep on SynthRoad that the chapter's tables show; started
   again, it skips the runs already in the file.
 """
@@ -31,6 +31,7 @@ from thesislib import models, utils
 from thesislib.config import ConfigError, Verb, check_choice
 from thesislib.data import depth as depth_data
 from thesislib.tasks import depth as task
+from thesislib.tasks import depth_study
 
 __all__ = ["FORMATS", "VERBS", "DepthEvalConfig"]
 
@@ -129,9 +130,9 @@ def _study_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("results/depth_ablation.json"), help="results file")
 
 
-def _study(config: task.DepthStudy, args: argparse.Namespace) -> int:
+def _study(config: depth_study.DepthStudy, args: argparse.Namespace) -> int:
     utils.set_deterministic(True, threads=utils.default_threads())  # the same bits on a rerun
-    task.run_study(config, args.out)
+    depth_study.run_study(config, args.out)
     print(f"wrote {args.out}")
     return 0
 
@@ -140,6 +141,6 @@ VERBS = [
     Verb("train", "train a depth network (the thesis' settings by default)", _train, task.DepthTrainConfig,
          _train_arguments),
     Verb("eval", "KITTI metrics of a checkpoint", _eval, DepthEvalConfig, _eval_arguments),
-    Verb("study", "the seeds x models x steps sweep behind the chapter's tables", _study, task.DepthStudy,
+    Verb("study", "the seeds x models x steps sweep behind the chapter's tables", _study, depth_study.DepthStudy,
          _study_arguments),
 ]

@@ -1,8 +1,12 @@
 """Vehicle detection glue (thesis §4.1.3, §4.2.3): loss for the Trainer, prediction, evaluation.
 
 The notebook, the CLI (``python -m thesislib detect ...``) and the study
-(``tasks.detection_ablation``) all call these functions, so a number in the book comes from
+(``tasks.detection_study``) all call these functions, so a number in the book comes from
 the same code as a full-scale run.
+
+The thesis' tables of the detection chapter live here, typed once, and the notebook prints
+them from here: Table 4.7 (the variants), Table 5.1 (light models), Tables 5.2 and 5.3
+(mAP@0.5 of YOLOv5-CBAM-Transformer and YOLOv5-CBAM over batch size and epochs).
 """
 from __future__ import annotations
 
@@ -18,8 +22,57 @@ from thesislib.losses.yolo import YOLOLoss, YOLOLossConfig
 from thesislib.metrics.detection import mean_average_precision
 from thesislib.ops.boxes import non_max_suppression
 
-__all__ = ["THESIS_TRAIN", "V5_TRAIN", "DetectorRun", "evaluate_detector", "make_loss_fn", "predict",
-           "train_detector"]
+__all__ = ["TABLE_5_2_EPOCHS", "THESIS_TABLE_4_7", "THESIS_TABLE_5_1", "THESIS_TABLE_5_2", "THESIS_TABLE_5_3",
+           "THESIS_TRAIN", "V5_TRAIN", "DetectorRun", "evaluate_detector", "make_loss_fn", "predict",
+           "table_4_7_vs_5_3", "thesis_gaps", "train_detector"]
+
+#: Table 4.7 (batch 16): method -> (mAP@0.5 %, mAP@0.5:0.95 %, FPS).
+THESIS_TABLE_4_7 = {
+    "SSD": (98.10, 85.60, 39), "YOLOv4": (97.60, 77.90, 35), "YOLOv5": (98.40, 87.30, 37),
+    "YOLOv5-CA": (97.80, 82.10, 36), "YOLOv5-CA-Transformer": (97.80, 82.30, 35),
+    "YOLOv5-SE": (95.90, 72.20, 37), "YOLOv5-SE-Transformer": (96.50, 77.80, 37),
+    "YOLOv5-CBAM": (98.90, 88.10, 36), "YOLOv5-CBAM-Transformer": (99.50, 88.70, 37),
+}
+#: Table 5.1: (network, input side in pixels, GFLOPs, parameters in millions), the thesis' rows
+#: in its order (Shufflev2-YOLOv5 twice, at two input sizes).
+THESIS_TABLE_5_1 = (
+    ("YOLO-fastest", 320, 0.25, 0.35), ("Shufflev2-YOLOv5", 320, 1.43, 1.62), ("Shufflev2-YOLOv5", 416, 2.42, 1.62),
+    ("YOLOv4-tiny", 416, 5.62, 8.86), ("YOLOv3-tiny", 416, 6.96, 6.06), ("YOLOv5", 640, 17.0, 7.30),
+)
+#: The epoch columns of Tables 5.2 and 5.3.
+TABLE_5_2_EPOCHS = (100, 110, 120, 130, 140, 150, 160, 170, 180)
+#: Table 5.2, YOLOv5-CBAM-Transformer: batch size -> mAP@0.5 (%) at each of TABLE_5_2_EPOCHS.
+THESIS_TABLE_5_2 = {
+    32: (62.0, 62.9, 65.1, 70.1, 69.8, 73.1, 69.7, 68.8, 66.5),
+    16: (90.7, 92.0, 96.3, 97.9, 99.1, 99.5, 98.3, 97.6, 95.9),
+    8: (93.4, 93.2, 93.5, 92.2, 94.0, 94.3, 95.9, 98.4, 96.2),
+    4: (70.9, 77.7, 76.9, 77.2, 80.8, 82.2, 83.7, 88.6, 85.4),
+}
+#: Table 5.3, YOLOv5-CBAM: batch size -> mAP@0.5 (%) at each of TABLE_5_2_EPOCHS.
+THESIS_TABLE_5_3 = {
+    32: (65.4, 69.9, 67.4, 64.7, 66.9, 65.8, 64.2, 60.5, 57.3),
+    16: (63.6, 66.6, 67.3, 69.0, 69.8, 67.4, 67.9, 66.3, 63.2),
+    8: (85.5, 87.9, 88.7, 88.3, 86.9, 83.1, 81.0, 77.4, 80.6),
+    4: (90.9, 92.6, 95.3, 98.9, 96.5, 95.9, 96.8, 96.0, 95.1),
+}
+
+
+def thesis_gaps() -> dict[str, float]:
+    """Table 4.7, column mAP@0.5: each variant's difference to the plain YOLOv5 row, in points."""
+    base = THESIS_TABLE_4_7["YOLOv5"][0]
+    return {name: row[0] - base for name, row in THESIS_TABLE_4_7.items() if name.startswith("YOLOv5-")}
+
+
+def table_4_7_vs_5_3() -> dict:
+    """Where the thesis disagrees with itself about YOLOv5-CBAM: Table 4.7 lists it at batch
+    size 16 (its "Batch sizes" column) with its mAP@0.5, while Table 5.3's batch-16 row, over
+    every epoch count, never comes near; Table 5.3's best cell has that mAP at batch size 4."""
+    best_batch, best = max(((b, max(row)) for b, row in THESIS_TABLE_5_3.items()), key=lambda t: t[1])
+    row = THESIS_TABLE_5_3[best_batch]
+    return dict(table_4_7=THESIS_TABLE_4_7["YOLOv5-CBAM"][0], table_5_3_batch16_best=max(THESIS_TABLE_5_3[16]),
+                table_5_3_best=best, table_5_3_best_batch=best_batch,
+                table_5_3_best_epochs=TABLE_5_2_EPOCHS[row.index(best)])
+
 
 #: The thesis' training settings (§4.1.3): Adam, lr 1e-4, beta2 0.999, batch 16, 150 epochs
 #: (``max_steps`` is set from the dataset size by the caller). §4.1.3 says only that beta1 was

@@ -14,7 +14,7 @@ the keys with their defaults); flags only for what a user points at:
 * ``eval --checkpoint runs/detect/ckpt-*.pt [--data PATH]`` (:class:`DetectionEvalConfig`):
   mAP@0.5, mAP@0.5:0.95, P, R, FPS of the model the checkpoint holds (``models.load``), on
   the folder, or on the run's held-out SynthRoad frames.
-* ``study [--out results/detection_ablation.json]`` (``detection_ablation.DetectionStudy``):
+* ``study [--out results/detection_ablation.json]`` (``tasks.detection_study.DetectionStudy``):
   the Table 4.7 detectors × seeds on SynthRoad at a CPU-sized budget.
 """
 from __future__ import annotations
@@ -36,7 +36,7 @@ from thesislib.engine import TrainConfig
 from thesislib.losses.yolo import YOLOLossConfig
 from thesislib.metrics.detection import images_per_second
 from thesislib.tasks import detection as task
-from thesislib.tasks import detection_ablation as ablation
+from thesislib.tasks import detection_study
 
 __all__ = ["DetectionEvalConfig", "DetectionTrainConfig", "ThesisTrainConfig", "VERBS"]
 
@@ -205,13 +205,13 @@ def _study_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the results file (resumed when it holds runs of the same config)")
 
 
-def _study(cfg: ablation.DetectionStudy, args: argparse.Namespace) -> int:
+def _study(cfg: detection_study.DetectionStudy, args: argparse.Namespace) -> int:
     torch.set_num_threads(utils.default_threads())  # OMP_NUM_THREADS, else 2; the file records it
     try:
-        report = ablation.run_study(cfg, out=args.out, progress=True)
+        report = detection_study.run_study(cfg, out=args.out, progress=True)
     except study.StudyError as error:  # an --out holding another study's runs
         raise ConfigError(str(error)) from error
-    for row in ablation.summary_rows(report):
+    for row in detection_study.summary_rows(report):
         print(f"{row['thesis_name']:<34} mAP@0.5 {row['map50']:.3f} ± {row['map50_std']:.3f}   "
               f"Δ vs YOLOv5 {row['delta_map50']:+.3f} ± {row['delta_map50_std']:.3f}")
     return 0
@@ -223,5 +223,5 @@ VERBS = [
     Verb("eval", "mAP@0.5, mAP@0.5:0.95, P, R and FPS of a checkpoint", _eval, DetectionEvalConfig,
          _eval_arguments),
     Verb("study", "the Table 4.7 variants × seeds at one budget, into a results file", _study,
-         ablation.DetectionStudy, _study_arguments),
+         detection_study.DetectionStudy, _study_arguments),
 ]

@@ -14,7 +14,7 @@ dotted; ``--help`` lists them with their defaults):
 * ``eval --checkpoint runs/distance/ckpt-*.pt [--data PATH]``, :class:`DistanceEvalConfig`: the
   model is rebuilt from the checkpoint (``models.load``); distance RMSE overall and per 0–10 /
   10–20 / > 20 m bin, missed and false detections, the pinhole baselines, mAP@0.5.
-* ``study [--out results/distance_ablation.json]``, ``tasks.distance_ablation.DistanceStudy``:
+* ``study [--out results/distance_ablation.json]``, ``tasks.distance_study.DistanceStudy``:
   Tables 4.9/4.10/5.6's variants x seeds on SynthRoad at a CPU-sized budget, e.g.
   ``'seeds=[0, 1, 2]'``, ``'variants=[""]' distance_gain=1`` or ``distance_term=metres``.
 """
@@ -39,7 +39,7 @@ from thesislib.geometry import fit_height_prior
 from thesislib.losses.yolo import YOLOLossConfig
 from thesislib.study import StudyError
 from thesislib.tasks import distance as task
-from thesislib.tasks.distance_ablation import DistanceStudy, run_study, summary_rows
+from thesislib.tasks import distance_study
 
 __all__ = ["TASK", "VERBS", "DistanceEvalConfig", "DistanceTrainConfig", "ThesisTraining", "distance_models"]
 
@@ -190,12 +190,12 @@ def _eval(cfg: DistanceEvalConfig, args: argparse.Namespace) -> int:
     return 0
 
 
-def _study(cfg: DistanceStudy, args: argparse.Namespace) -> int:
+def _study(cfg: distance_study.DistanceStudy, args: argparse.Namespace) -> int:
     try:
-        report = run_study(cfg, out=args.out or "results/distance_ablation.json", progress=True)
+        report = distance_study.run_study(cfg, out=args.out or "results/distance_ablation.json", progress=True)
     except StudyError as error:  # --out holds another study or config: named, nothing overwritten
         raise ConfigError(str(error)) from error
-    for row in summary_rows(report):
+    for row in distance_study.summary_rows(report):
         print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()})
     return 0
 
@@ -222,6 +222,6 @@ VERBS = [
     Verb("train", "train a YOLO detector with distances (Eq. 3.35)", _train, DistanceTrainConfig, _train_flags),
     Verb("eval", "distance RMSE per range of a checkpoint, beside the pinhole baselines", _eval,
          DistanceEvalConfig, _eval_flags),
-    Verb("study", "Tables 4.9/4.10/5.6: variants x seeds at one budget (results file)", _study, DistanceStudy,
+    Verb("study", "Tables 4.9/4.10/5.6: variants x seeds at one budget (results file)", _study, distance_study.DistanceStudy,
          _study_flags),
 ]

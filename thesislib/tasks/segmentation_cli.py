@@ -14,7 +14,7 @@ Each verb is driven by one config (``--config run.yaml`` and ``key=value`` overr
   Checkpoints and ``history.csv`` go to ``--out``.
 * ``eval`` (:class:`SegmentationEvalConfig`): per-class IoU and mIoU (Eq. 3.36) of the
   checkpoint's model, rebuilt from the checkpoint alone (``models.load``).
-* ``study`` (``tasks.segmentation.SegmentationStudy``): every model × size × seed on
+* ``study`` (``tasks.segmentation_study.SegmentationStudy``): every model × size × seed on
   SynthRoad (the chapter's tables), resumable, into ``--out``.
 """
 from __future__ import annotations
@@ -30,6 +30,7 @@ from thesislib.data.frame import SEMANTIC_CLASSES
 from thesislib.data.segmentation import FOLDER_FORMATS, Augment, folder_segmentation, synthroad_segmentation_splits
 from thesislib.engine import TrainConfig
 from thesislib.tasks import segmentation as task
+from thesislib.tasks import segmentation_study
 
 __all__ = ["VERBS", "SegmentationData", "SegmentationEvalConfig", "SegmentationTrainConfig", "ThesisTrainConfig"]
 
@@ -151,9 +152,9 @@ def _eval(cfg: SegmentationEvalConfig, args: argparse.Namespace) -> int:
     return 0
 
 
-def _study(cfg: task.SegmentationStudy, args: argparse.Namespace) -> int:
-    report = task.run_study(cfg, args.out, progress=True)
-    for (name, size), s in task.summarize(report).items():
+def _study(cfg: segmentation_study.SegmentationStudy, args: argparse.Namespace) -> int:
+    report = segmentation_study.run_study(cfg, args.out, progress=True)
+    for (name, size), s in segmentation_study.summarize(report).items():
         print(f"{name:>17} {size:>4}px  mIoU {s['miou'].mean:.3f} ± {s['miou'].std:.3f} ({s['miou'].n} seeds)")
     print(f"wrote {args.out}")
     return 0
@@ -166,6 +167,6 @@ VERBS = [
     Verb("eval", "per-class IoU and mIoU of a checkpoint", _eval, SegmentationEvalConfig,
          _flags(_DATA, ("--checkpoint", dict(type=Path, required=True, help="a ckpt-*.pt file written by train")))),
     Verb("study", "every model x size x seed on SynthRoad, resumable (Tables 4.2, 4.3, 5.11)", _study,
-         task.SegmentationStudy, _flags(("--out", dict(type=Path, default=Path("results/segmentation_ablation.json"),
+         segmentation_study.SegmentationStudy, _flags(("--out", dict(type=Path, default=Path("results/segmentation_ablation.json"),
                                                        help="results file (default: %(default)s)")))),
 ]

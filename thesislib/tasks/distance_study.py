@@ -1,4 +1,5 @@
-"""The Tables 4.9, 4.10 and 5.6 analogue: YOLOv7 variants with distances, several seeds, one budget.
+"""Chapter 4's study, the Tables 4.9, 4.10 and 5.6 analogue: YOLOv7 variants with distances,
+several seeds, one budget.
 
 ``python -m thesislib distance study --out results/distance_ablation.json`` trains each
 variant with the distance output on the same SynthRoad frames (the detection chapters' recipe,
@@ -26,24 +27,12 @@ from thesislib.geometry import fit_height_prior
 from thesislib.losses.yolo import DISTANCE_TERMS, YOLOLossConfig
 from thesislib.tasks.distance import evaluate_distance, train_distance
 
-__all__ = ["STUDY", "DistanceStudy", "THESIS_TABLE_4_9", "THESIS_TABLE_5_4", "THESIS_TABLE_5_6", "VARIANTS",
-           "compare_settings", "describe_change", "run_study", "summary_rows", "thesis_average_check", "verdict"]
+__all__ = ["STUDY", "DistanceStudy", "VARIANTS", "compare_settings", "describe_change", "run_study", "summary_rows",
+           "verdict"]
 
 #: The study's name in its results files (``study.load(path, study=STUDY)``).
 STUDY = "distance"
 
-#: Table 4.9: model -> distance RMSE (m) on the thesis' KITTI split.
-THESIS_TABLE_4_9 = {"YOLOv5": 4.121, "YOLOv6": 4.483, "YOLOv7": 4.157, "YOLOv7-CBAM": 4.083,
-                    "YOLOv7-CBAM-Transformer": 3.701, "Swin Transformer": 4.776}
-#: Table 5.6 (Table 4.10 repeats its YOLOv7, -CBAM, -CBAM-Transformer rows): RMSE (m) for
-#: 0–10 m, 10–20 m, > 20 m and their average.
-THESIS_TABLE_5_6 = {"YOLOv7": (4.502, 4.357, 3.612, 4.157), "YOLOv7-SK": (4.790, 4.533, 4.574, 4.632),
-                    "YOLOv7-CBAM": (4.499, 3.667, 4.083, 4.083), "YOLOv7-GAM": (4.621, 3.695, 4.527, 4.281),
-                    "YOLOv7-CBAM-Transformer": (4.199, 3.021, 3.883, 3.872)}
-#: Table 5.4 (KITTI; deploy forms, 640 x 640, 80 classes): model -> (Parameter in M, Flops in
-#: G, Precision %, Recall %, mAP@0.5 %, mAP@0.5:0.95 %).
-THESIS_TABLE_5_4 = {"yolov7": (36.9, 104.7, 94.8, 92.1, 96.9, 73.0), "yolov7x": (71.3, 189.9, 93.5, 91.3, 95.1, 70.5),
-                    "yolov7-tiny": (6.2, 13.8, 84.3, 80.5, 87.3, 60.8)}
 #: Registry suffix -> the thesis' row name.
 VARIANTS = {"": "YOLOv7", "-sk": "YOLOv7-SK", "-cbam": "YOLOv7-CBAM", "-gam": "YOLOv7-GAM",
             "-cbam-tr": "YOLOv7-CBAM-Transformer"}
@@ -267,17 +256,4 @@ def compare_settings(reports: dict[str, dict], reference: str, variant: str = ""
             row[f"{key}_verdict"] = "the reference" if label == reference else verdict(gap.delta, gap.std)
             row[f"{key}_change"] = "the reference" if label == reference else describe_change(gap.delta, gap.std)
         rows.append(row)
-    return rows
-
-
-def thesis_average_check(decimals: int = 3) -> list[dict]:
-    """Per Table 5.6 row: the mean of its three range columns (0-10 m, 10-20 m, > 20 m) beside
-    its ``Average`` column and Table 4.9's ``RMSE`` for the same model (``None`` where Table
-    4.9 has no such row), with ``agrees`` whether all equal after rounding to ``decimals``."""
-    rows = []
-    for name, (*bins, average) in THESIS_TABLE_5_6.items():
-        mean = round(sum(bins) / len(bins), decimals)
-        table_4_9 = THESIS_TABLE_4_9.get(name)
-        rows.append(dict(name=name, bins_mean=mean, average_5_6=average, table_4_9=table_4_9,
-                         agrees=mean == average and table_4_9 in (None, mean)))
     return rows
