@@ -16,6 +16,7 @@ import math
 import tempfile
 import time
 from dataclasses import dataclass
+from typing import Any
 from pathlib import Path
 
 import torch
@@ -26,7 +27,7 @@ from thesislib.metrics.detection import images_per_second
 from thesislib.models.yolov5 import SIZES
 from thesislib.tasks.detection import evaluate_detector, train_detector
 
-__all__ = ["DetectionStudy", "STUDY", "VARIANTS", "paired_verdict", "run_study", "summary_rows"]
+__all__ = ["DetectionStudy", "STUDY", "VARIANTS", "YOLOStudy", "paired_verdict", "run_study", "summary_rows"]
 
 #: Our registry suffix for each thesis row (SSD and YOLOv4 are not re-implemented).
 VARIANTS = {"": "YOLOv5", "-ca": "YOLOv5-CA", "-ca-tr": "YOLOv5-CA-Transformer", "-se": "YOLOv5-SE",
@@ -37,29 +38,51 @@ STUDY = "detection"
 
 
 @dataclass(frozen=True)
-class DetectionStudy(study.Budget):
-    """One equal budget for all variants (the training fields: :class:`thesislib.study.Budget`;
-    Adam's beta1 is YOLO's momentum 0.937, as in the thesis' settings ``detection.THESIS_TRAIN``).
+class YOLOStudy(study.Budget):
+    """What the YOLO chapters' studies share (detection here, distance in
+    ``tasks.distance_study``, which trains on this chapter's data with this chapter's loss):
+    one equal budget for all variants (the training fields: :class:`thesislib.study.Budget`;
+    Adam's beta1 is YOLO's momentum 0.937, as in the thesis' settings ``detection.THESIS_TRAIN``)
+    and the same SynthRoad frames.
 
     Attributes:
-        size_letter: the YOLOv5 size every variant is built at (``n`` fits a CPU).
-        width: overrides the size's width multiple (0.125 = half of yolov5n; ``None``: keep it).
-        variants: registry suffixes (keys of :data:`VARIANTS`).
+        width: every variant's width multiple (0.125 = half of yolov5n; ``None``: the size's own).
         seeds: one run per seed and variant (weights, data order and flips follow it).
         image_size: ``(H, W)`` of the SynthRoad frames.
         train_frames, val_frames: SynthRoad frames (``synthroad_detection``: the held-out ones
             are scenes no training frame reaches).
-        fps_iterations: timed forward passes of the FPS column.
     """
 
     betas: tuple[float, float] = (0.937, 0.999)
-    size_letter: str = "n"
     width: float | None = 0.125
-    variants: tuple[str, ...] = tuple(VARIANTS)
     seeds: tuple[int, ...] = (0, 1)
     image_size: tuple[int, int] = (128, 416)
     train_frames: int = 256
     val_frames: int = 64
+
+    def datasets(self, folder: str | Path, **options: Any):
+        """``(train, val)``: the study's SynthRoad frames written under ``folder`` as KITTI and
+        read back (``data.detection.synthroad_detection``; ``options`` go to the datasets)."""
+        return synthroad_detection(folder, self.image_size, self.train_frames, self.val_frames, **options)
+
+    @property
+    def model_options(self) -> dict[str, float]:
+        """What ``models.create`` gets besides the name: the width, when one is set."""
+        return {} if self.width is None else {"width": self.width}
+
+
+@dataclass(frozen=True)
+class DetectionStudy(YOLOStudy):
+    """Every YOLOv5 variant of Table 4.7 at one budget (:class:`YOLOStudy`).
+
+    Attributes:
+        size_letter: the YOLOv5 size every variant is built at (``n`` fits a CPU).
+        variants: registry suffixes (keys of :data:`VARIANTS`).
+        fps_iterations: timed forward passes of the FPS column.
+    """
+
+    size_letter: str = "n"
+    variants: tuple[str, ...] = tuple(VARIANTS)
     fps_iterations: int = 10
 
     def __post_init__(self) -> None:
@@ -93,15 +116,14 @@ def run_study(cfg: DetectionStudy = DetectionStudy(), out: str | Path | None = N
     """
     report = study.Report(STUDY, cfg, out, key=("variant", "seed"), command=command)
     with tempfile.TemporaryDirectory() as tmp:
-        train_set, val_set = synthroad_detection(tmp, cfg.image_size, cfg.train_frames, cfg.val_frames)
+        train_set, val_set = cfg.datasets(tmp)
         for suffix in cfg.variants:
             name = f"yolov5{cfg.size_letter}{suffix}"
             for seed in cfg.seeds:
                 if report.done(variant=suffix, seed=seed):
                     continue
                 start = time.perf_counter()
-                run = train_detector(name, train_set, cfg.train_config(seed, progress=progress),
-                                     **({} if cfg.width is None else {"width": cfg.width}))
+                run = train_detector(name, train_set, cfg.train_config(seed, progress=progress), **cfg.model_options)
                 seconds = time.perf_counter() - start
                 metrics = evaluate_detector(run.model, val_set)
                 torch.manual_seed(seed)

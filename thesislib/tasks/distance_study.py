@@ -22,9 +22,10 @@ from pathlib import Path
 
 from thesislib import study, utils
 from thesislib.config import check_choice
-from thesislib.data.detection import DetectionDataset, synthroad_detection
+from thesislib.data.detection import DetectionDataset
 from thesislib.geometry import fit_height_prior
 from thesislib.losses.yolo import DISTANCE_TERMS, YOLOLossConfig
+from thesislib.tasks.detection_study import YOLOStudy
 from thesislib.tasks.distance import evaluate_distance, train_distance
 
 __all__ = ["STUDY", "DistanceStudy", "VARIANTS", "compare_settings", "describe_change", "run_study", "summary_rows",
@@ -39,36 +40,27 @@ VARIANTS = {"": "YOLOv7", "-sk": "YOLOv7-SK", "-cbam": "YOLOv7-CBAM", "-gam": "Y
 
 
 @dataclass(frozen=True)
-class DistanceStudy(study.Budget):
-    """One equal budget for all variants (the training fields: ``study.Budget``; Adam's beta1
-    is YOLO's momentum 0.937, warm-up over the first tenth of the steps).
+class DistanceStudy(YOLOStudy):
+    """Every YOLOv7 variant with distances at one budget, on the detection chapter's frames
+    (the budget, width, seeds and frames: ``tasks.detection_study.YOLOStudy``; warm-up over the
+    first tenth of the steps).
 
     Attributes:
         base: the registry name the suffixes extend (``yolov7-tiny`` fits a CPU; ``yolov7``
             is the thesis' base).
-        width: channel multiple of every variant (``None``: as released).
         variants: suffixes (keys of :data:`VARIANTS`).
-        seeds: one run per seed and variant (weights, data order and flips follow it).
         distance_gain: omega of Eq. 3.35.
         distance_term: ``"normalised"`` (on ``d / max_distance``, the library's default) or
             ``"metres"`` (Eq. 3.35 as written); ``losses.yolo.YOLOLossConfig.distance_term``.
         max_distance: metres, the head's range; labels beyond it have no distance.
-        image_size: ``(H, W)`` of the SynthRoad frames.
-        train_frames, val_frames: SynthRoad frames (held-out ones are other scenes).
         conf_threshold: detections scored for distance (the operating point of the pictures).
     """
 
-    betas: tuple[float, float] = (0.937, 0.999)
     base: str = "yolov7-tiny"
-    width: float | None = 0.125
     variants: tuple[str, ...] = ("", "-cbam", "-cbam-tr")
-    seeds: tuple[int, ...] = (0, 1)
     distance_gain: float = 100.0
     distance_term: str = "normalised"
     max_distance: float = 100.0
-    image_size: tuple[int, int] = (128, 416)
-    train_frames: int = 256
-    val_frames: int = 64
     conf_threshold: float = 0.25
 
     def __post_init__(self) -> None:
@@ -79,8 +71,7 @@ class DistanceStudy(study.Budget):
 
 
 def _datasets(cfg: DistanceStudy, folder: Path) -> tuple[DetectionDataset, DetectionDataset, float]:
-    train_set, val_set = synthroad_detection(folder, cfg.image_size, cfg.train_frames, cfg.val_frames,
-                                             distance="z", max_distance=cfg.max_distance)
+    train_set, val_set = cfg.datasets(folder, distance="z", max_distance=cfg.max_distance)
     return train_set, val_set, fit_height_prior(train_set)
 
 
@@ -118,8 +109,7 @@ def run_study(cfg: DistanceStudy = DistanceStudy(), out: str | Path | None = Non
                     continue
                 start = time.perf_counter()
                 run = train_distance(name, train_set, cfg.train_config(seed, progress=progress), loss_cfg,
-                                     max_distance=cfg.max_distance,
-                                     **({} if cfg.width is None else {"width": cfg.width}))
+                                     max_distance=cfg.max_distance, **cfg.model_options)
                 seconds = time.perf_counter() - start
                 result = evaluate_distance(run.model, val_set, cfg.conf_threshold, height_prior=prior)
                 ranging = {k: dict(rmse=v["rmse"], rmse_bins=[b["rmse"] for b in v["per_bin"]], count=v["count"])
