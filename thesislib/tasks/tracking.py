@@ -28,16 +28,18 @@ import torch
 from torch.utils.data import Dataset
 
 from thesislib import models
+from thesislib.config import check_choice
 from thesislib.data.detection import letterbox
-from thesislib.data.tracking import SiamPairDataset, track_boxes
+from thesislib.data.tracking import SiamPairDataset, synthroad_drives, track_boxes
 from thesislib.engine import TrainConfig, Trainer
 from thesislib.losses.siamrpn import siamrpn_loss
 from thesislib.metrics import ope_curves
 from thesislib.metrics.tracking import clear_mot
 from thesislib.ops.boxes import box_iou_xywh
 from thesislib.tracking import MultiTracker, SiamRPNTracker
+from thesislib.tracking.multi import COSTS
 
-__all__ = ["THESIS_TABLE_4_8", "THESIS_TRAIN", "SiamRPNRun", "train_siamrpn", "siamrpn_loss_fn",
+__all__ = ["THESIS_TABLE_4_8", "THESIS_TRAIN", "Association", "HeldOutDrives", "SiamRPNRun", "train_siamrpn", "siamrpn_loss_fn",
            "initial_siamrpn", "pair_loss", "evaluate_siamrpn",
            "ModelDetector", "ReplayDetector", "noisy_detections",
            "remove_ignored", "evaluate_tracking", "follow_single", "make_multitracker", "track_drives",
@@ -58,6 +60,55 @@ THESIS_TABLE_4_8 = {
 #: The thesis' tracking training settings (§4.1.3): Adam, lr 1e-4, batch 16 (steps set by the caller).
 #: §4.1.3 says beta1 was "adjusted" without giving a value; Adam's default is kept.
 THESIS_TRAIN = TrainConfig(optimizer="adam", lr=1e-4, batch_size=16)
+
+
+@dataclass(frozen=True)
+class HeldOutDrives:
+    """The SynthRoad drives a tracker is scored on (``data.tracking.synthroad_drives``): the
+    fields ``track eval --checkpoint`` and the study share (a config extends this class).
+
+    Attributes:
+        size: ``(H, W)`` of the drives' frames.
+        test_drives, drive_frames: held-out drives and their length.
+        seed: the drives' seed.
+    """
+
+    size: tuple[int, int] = (384, 1248)
+    test_drives: int = 10
+    drive_frames: int = 40
+    seed: int = 0
+
+    def drives(self, n_train: int = 0) -> tuple[list[list], list[list]]:
+        """``(training drives, held-out drives)``: ``n_train`` and ``test_drives`` of them."""
+        return synthroad_drives(self.size, n_train, self.test_drives, self.drive_frames, seed=self.seed)
+
+
+@dataclass(frozen=True)
+class Association:
+    """The multi-vehicle tracker's association settings (``tracking.MultiTracker``); ``track
+    run``'s config extends this class.
+
+    Attributes:
+        cost, iou_threshold, max_distance: the association cost (``tracking.multi.COSTS``)
+            and its gate (IoU for ``iou``, box diagonals for ``centre-distance``).
+        max_age, min_hits, score_threshold: ``tracking.MultiTracker``'s.
+    """
+
+    cost: str = "iou"
+    iou_threshold: float = 0.3
+    max_distance: float = 0.5
+    max_age: int = 3
+    min_hits: int = 1
+    score_threshold: float = 0.3
+
+    def __post_init__(self) -> None:
+        check_choice("cost", self.cost, COSTS, "an association cost")
+
+    @property
+    def tracker_options(self) -> dict:
+        """The keyword arguments of :func:`make_multitracker` (``tracking.MultiTracker``)."""
+        return dict(iou_threshold=self.iou_threshold, max_age=self.max_age, min_hits=self.min_hits,
+                    score_threshold=self.score_threshold, cost=self.cost, max_distance=self.max_distance)
 
 
 def siamrpn_loss_fn(model, batch):

@@ -52,7 +52,6 @@ from thesislib.engine import TrainConfig
 from thesislib.models.siamrpn import SiamRPN
 from thesislib.tasks import tracking as task
 from thesislib.tasks import tracking_study
-from thesislib.tracking.multi import COSTS
 
 __all__ = ["VERBS", "TrackingEvalConfig", "TrackingRunConfig", "TrackingTrainConfig"]
 
@@ -101,7 +100,7 @@ class TrackingTrainConfig:
 
 
 @dataclass(frozen=True)
-class TrackingEvalConfig:
+class TrackingEvalConfig(task.HeldOutDrives):
     """``track eval``: with ``--data``, tracker outputs scored against the folder's ground
     truth; with ``--checkpoint``, a SiamRPN on held-out SynthRoad drives.
 
@@ -110,22 +109,18 @@ class TrackingEvalConfig:
         sequences: the sequences to score (default: every one with a results file).
         min_height: KITTI's "moderate" height, px (KITTI folders).
         size, test_drives, drive_frames, seed: the held-out drives (``--checkpoint``;
-            ``data.tracking.synthroad_drives``).
+            ``tasks.tracking.HeldOutDrives``).
         pairs: held-out pairs the SiamRPN's loss is measured on.
     """
 
     results: str = "runs/track"
     sequences: tuple[str, ...] | None = None
     min_height: float = 25.0
-    size: tuple[int, int] = (384, 1248)
-    test_drives: int = 10
-    drive_frames: int = 40
-    seed: int = 0
     pairs: int = 64
 
 
 @dataclass(frozen=True)
-class TrackingRunConfig:
+class TrackingRunConfig(task.Association):
     """``track run``: the multi-vehicle tracker over every sequence of ``--data``.
 
     Attributes:
@@ -135,9 +130,8 @@ class TrackingRunConfig:
             (``tasks.tracking.noisy_detections``); one of the three (MOTChallenge folders
             default to their ``det/det.txt``).
         size: ``(H, W)`` detector input (multiples of 32).
-        cost, iou_threshold, max_distance: the association cost (``tracking.multi.COSTS``)
-            and its gate (IoU for ``iou``, box diagonals for ``centre-distance``).
-        max_age, min_hits, score_threshold: ``tracking.MultiTracker``'s.
+        cost, iou_threshold, max_distance, max_age, min_hits, score_threshold: the
+            association (``tasks.tracking.Association``).
         seed: the noise of ``from_gt`` (sequence ``k`` draws with ``seed + k``).
         sequences: the sequences to track (default: all found).
     """
@@ -146,17 +140,8 @@ class TrackingRunConfig:
     detections: str | None = None
     from_gt: tuple[float, float, float] | None = None
     size: tuple[int, int] = (384, 1248)
-    cost: str = "iou"
-    iou_threshold: float = 0.3
-    max_distance: float = 0.5
-    max_age: int = 3
-    min_hits: int = 1
-    score_threshold: float = 0.3
     seed: int = 0
     sequences: tuple[str, ...] | None = None
-
-    def __post_init__(self) -> None:
-        check_choice("cost", self.cost, COSTS, "an association cost")
 
 
 # ----------------------------------------------------------------------------- train
@@ -194,7 +179,7 @@ def _eval_checkpoint(cfg: TrackingEvalConfig, path: Path) -> int:
     model = _siamrpn(path)
     state = load_checkpoint(path)  # the weights training started from are its seed's (train_siamrpn)
     initial = task.initial_siamrpn(state["train_config"].get("seed", 0), state["model_name"], **models.config_dict(model))
-    _, drives = synthroad_drives(cfg.size, 0, cfg.test_drives, cfg.drive_frames, seed=cfg.seed)
+    _, drives = cfg.drives()
     report = task.evaluate_siamrpn(model, drives, drive_truth(drives, cfg.size[0]), num_pairs=cfg.pairs,
                                    seed=cfg.seed, initial=initial)
     print(json.dumps(report, indent=1))
@@ -276,9 +261,7 @@ def _run(cfg: TrackingRunConfig, args: argparse.Namespace) -> int:
             detector = task.ModelDetector(detector_model, cfg.size, conf_threshold=cfg.score_threshold)
         else:
             detector = task.ReplayDetector(_detections(cfg, name, info, n_frames, cfg.seed + k))
-        tracker = task.make_multitracker(detector, siamrpn, iou_threshold=cfg.iou_threshold, max_age=cfg.max_age,
-                                         min_hits=cfg.min_hits, score_threshold=cfg.score_threshold,
-                                         cost=cfg.cost, max_distance=cfg.max_distance)
+        tracker = task.make_multitracker(detector, siamrpn, **cfg.tracker_options)
         images = (read_image(p) for p in info["images"]) if needs_images else [None] * n_frames
         with torch.inference_mode():
             rows = tracker.run(images)

@@ -35,7 +35,7 @@ import torch
 
 from thesislib import study, utils
 from thesislib.data.detection import synthroad_detection
-from thesislib.data.tracking import SiamPairDataset, drive_truth, synthroad_drives
+from thesislib.data.tracking import SiamPairDataset, drive_truth
 from thesislib.engine import TrainConfig
 from thesislib.models.siamrpn import SiamRPNConfig
 from thesislib.tasks import detection as detection_task
@@ -52,7 +52,7 @@ _PAIRS = 64  # held-out pairs the SiamRPN's loss is measured on
 
 
 @dataclass(frozen=True)
-class TrackingStudy(study.Budget):
+class TrackingStudy(study.Budget, task.HeldOutDrives):
     """The study's settings; the data settings are notebook 03's. The budget fields
     (:class:`~thesislib.study.Budget`) are the detectors': five times the page's 400 steps,
     with the YOLO chapters' Adam beta1 0.937 (YOLOv5's momentum).
@@ -61,7 +61,7 @@ class TrackingStudy(study.Budget):
         detectors, width: the detectors (Table 4.8's two) at a CPU width multiple.
         size: ``(H, W)`` of frames and detector input.
         train_frames, val_frames: SynthRoad frames for the detectors.
-        train_drives, test_drives, drive_frames: SynthRoad drives (``data.tracking.synthroad_drives``,
+        train_drives, test_drives, drive_frames: SynthRoad drives (``tasks.tracking.HeldOutDrives``,
             as on the page).
         conf_grid: detector thresholds tried on the training drives.
         siam, siam_steps, siam_batch, siam_lr: the SiamRPN's size overrides and training
@@ -81,15 +81,12 @@ class TrackingStudy(study.Budget):
     train_frames: int = 256
     val_frames: int = 32
     train_drives: int = 3
-    test_drives: int = 10
-    drive_frames: int = 40
     conf_grid: tuple[float, ...] = (0.3, 0.4, 0.5, 0.6, 0.7)
     siam: tuple[tuple[str, float], ...] = (("width", 0.125), ("template_size", 111), ("search_size", 175))
     siam_steps: int = 600
     siam_batch: int = 16
     siam_lr: float = 3e-3
     costs: tuple[str, ...] = ("iou", "centre-distance")
-    seed: int = 0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -132,7 +129,7 @@ def run_study(cfg: TrackingStudy = TrackingStudy(), out: str | Path | None = Non
     """
     report = study.Report(STUDY, cfg, out, key=("detector",), command=command)
     size = cfg.size
-    train_drives, test_drives = synthroad_drives(size, cfg.train_drives, cfg.test_drives, cfg.drive_frames, cfg.seed)
+    train_drives, test_drives = cfg.drives(cfg.train_drives)
     train_truth, test_truth = drive_truth(train_drives, size[0]), drive_truth(test_drives, size[0])
     utils.seed_everything(cfg.seed)
     siamrpn, evaluation = _train_siamrpn(cfg, train_drives, test_drives, progress)
