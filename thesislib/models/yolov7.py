@@ -59,7 +59,8 @@ ANCHORS = (((12, 16), (19, 36), (40, 28)),
 
 class ImplicitDetect(Detect):
     """YOLOv7's ``IDetect``: :class:`yolo_head.Detect` (same outputs, bias priors and distance
-    extension) with each level's 1x1 convolution wrapped as ``ImplicitMul(conv(ImplicitAdd(x)))``."""
+    extension) with each level's 1x1 convolution wrapped as ``ImplicitM(conv(ImplicitA(x)))``
+    (``yolov7_blocks.ImplicitConv``)."""
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)

@@ -15,7 +15,7 @@ import torch.nn as nn
 
 from thesislib.models.common import ConvBNAct, auto_pad, fuse_conv_bn
 
-__all__ = ["ELAN", "ImplicitAdd", "ImplicitConv", "ImplicitMul", "MPTransition", "RepConv", "SPPCSPC"]
+__all__ = ["ELAN", "Implicit", "ImplicitConv", "MPTransition", "RepConv", "SPPCSPC"]
 
 Activation = Callable[[], nn.Module]
 
@@ -150,32 +150,27 @@ class RepConv(nn.Module):
         self.reparam, self.dense, self.pointwise, self.identity = dense, None, None, None
 
 
-class ImplicitAdd(nn.Module):
-    """YOLOR's implicit knowledge added to a feature map (YOLOv7's ``ImplicitA``): a learnt
-    ``[1, C, 1, 1]`` offset, initialised near 0."""
+class Implicit(nn.Module):
+    """YOLOR's implicit knowledge: a learnt ``[1, C, 1, 1]`` offset added to a feature map
+    (``op="add"``, YOLOv7's ``ImplicitA``, initialised near 0) or a scale multiplied in
+    (``op="mul"``, YOLOv7's ``ImplicitM``, initialised near 1)."""
 
-    def __init__(self, channels: int) -> None:
+    def __init__(self, channels: int, op: str) -> None:
         super().__init__()
-        self.implicit = nn.Parameter(torch.empty(1, channels, 1, 1).normal_(0.0, 0.02))
+        if op not in ("add", "mul"):
+            raise ValueError(f"op={op!r}: 'add' (ImplicitA) or 'mul' (ImplicitM)")
+        self.op = op
+        self.implicit = nn.Parameter(torch.empty(1, channels, 1, 1).normal_(0.0 if op == "add" else 1.0, 0.02))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x + self.implicit
+        return x + self.implicit if self.op == "add" else x * self.implicit
 
-
-class ImplicitMul(nn.Module):
-    """YOLOR's implicit knowledge multiplied in (YOLOv7's ``ImplicitM``): a learnt
-    ``[1, C, 1, 1]`` scale, initialised near 1."""
-
-    def __init__(self, channels: int) -> None:
-        super().__init__()
-        self.implicit = nn.Parameter(torch.empty(1, channels, 1, 1).normal_(1.0, 0.02))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x * self.implicit
+    def extra_repr(self) -> str:
+        return f"{self.implicit.shape[1]}, op={self.op!r}"
 
 
 class ImplicitConv(nn.Module):
-    """One level of YOLOv7's ``IDetect``: ``ImplicitMul(conv(ImplicitAdd(x)))``.
+    """One level of YOLOv7's ``IDetect``: ``Implicit(op="mul")(conv(Implicit(op="add")(x)))``.
 
     :meth:`fuse` folds both into the convolution: ``W (x + a) + b = W x + (W a + b)``, then
     ``m (W x + b') = (m W) x + m b'``.
@@ -184,9 +179,9 @@ class ImplicitConv(nn.Module):
     def __init__(self, conv: nn.Conv2d) -> None:
         super().__init__()
         assert conv.bias is not None and conv.kernel_size == (1, 1), "a 1x1 convolution with bias"
-        self.add = ImplicitAdd(conv.in_channels)
+        self.add = Implicit(conv.in_channels, "add")
         self.conv = conv
-        self.mul = ImplicitMul(conv.out_channels)
+        self.mul = Implicit(conv.out_channels, "mul")
 
     @property
     def bias(self) -> torch.Tensor:

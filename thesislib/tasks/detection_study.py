@@ -16,7 +16,7 @@ import math
 import tempfile
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Iterator
 from pathlib import Path
 
 import torch
@@ -70,6 +70,18 @@ class YOLOStudy(study.Budget):
         """What ``models.create`` gets besides the name: the width, when one is set."""
         return {} if self.width is None else {"width": self.width}
 
+    def model_name(self, suffix: str) -> str:
+        """The registry name of the variant ``suffix`` (each study's own family)."""
+        raise NotImplementedError
+
+    def todo(self, report: study.Report) -> Iterator[tuple[str, str, int]]:
+        """``(suffix, model name, seed)`` of each run not yet in ``report``, variant by
+        variant, seed by seed (asked just before each run, so a resumed study skips what is done)."""
+        for suffix in self.variants:
+            for seed in self.seeds:
+                if not report.done(variant=suffix, seed=seed):
+                    yield suffix, self.model_name(suffix), seed
+
 
 @dataclass(frozen=True)
 class DetectionStudy(YOLOStudy):
@@ -84,6 +96,9 @@ class DetectionStudy(YOLOStudy):
     size_letter: str = "n"
     variants: tuple[str, ...] = tuple(VARIANTS)
     fps_iterations: int = 10
+
+    def model_name(self, suffix: str) -> str:
+        return f"yolov5{self.size_letter}{suffix}"
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -117,26 +132,22 @@ def run_study(cfg: DetectionStudy = DetectionStudy(), out: str | Path | None = N
     report = study.Report(STUDY, cfg, out, key=("variant", "seed"), command=command)
     with tempfile.TemporaryDirectory() as tmp:
         train_set, val_set = cfg.datasets(tmp)
-        for suffix in cfg.variants:
-            name = f"yolov5{cfg.size_letter}{suffix}"
-            for seed in cfg.seeds:
-                if report.done(variant=suffix, seed=seed):
-                    continue
-                start = time.perf_counter()
-                run = train_detector(name, train_set, cfg.train_config(seed, progress=progress), **cfg.model_options)
-                seconds = time.perf_counter() - start
-                metrics = evaluate_detector(run.model, val_set)
-                torch.manual_seed(seed)
-                report.add(dict(
-                    variant=suffix, name=name, seed=seed,
-                    **{k: metrics[k] for k in ("map50", "map50_95", "precision", "recall")},
-                    fps=images_per_second(run.model, cfg.image_size, 1, cfg.fps_iterations),
-                    params=utils.count_parameters(run.model),
-                    gflops_640=utils.count_flops(run.model, torch.zeros(1, 3, 640, 640)) / 1e9,
-                    train_seconds=seconds, history=run.history))
-                if progress:
-                    print(f"{name} seed {seed}: mAP@0.5 {metrics['map50']:.3f}, "
-                          f"mAP@0.5:0.95 {metrics['map50_95']:.3f}", flush=True)
+        for suffix, name, seed in cfg.todo(report):
+            start = time.perf_counter()
+            run = train_detector(name, train_set, cfg.train_config(seed, progress=progress), **cfg.model_options)
+            seconds = time.perf_counter() - start
+            metrics = evaluate_detector(run.model, val_set)
+            torch.manual_seed(seed)
+            report.add(dict(
+                variant=suffix, name=name, seed=seed,
+                **{k: metrics[k] for k in ("map50", "map50_95", "precision", "recall")},
+                fps=images_per_second(run.model, cfg.image_size, 1, cfg.fps_iterations),
+                params=utils.count_parameters(run.model),
+                gflops_640=utils.count_flops(run.model, torch.zeros(1, 3, 640, 640)) / 1e9,
+                train_seconds=seconds, history=run.history))
+            if progress:
+                print(f"{name} seed {seed}: mAP@0.5 {metrics['map50']:.3f}, "
+                      f"mAP@0.5:0.95 {metrics['map50_95']:.3f}", flush=True)
     return report.write()
 
 

@@ -63,6 +63,9 @@ class DistanceStudy(YOLOStudy):
     max_distance: float = 100.0
     conf_threshold: float = 0.25
 
+    def model_name(self, suffix: str) -> str:
+        return f"{self.base}{suffix}"
+
     def __post_init__(self) -> None:
         super().__post_init__()
         for variant in self.variants:
@@ -102,28 +105,24 @@ def run_study(cfg: DistanceStudy = DistanceStudy(), out: str | Path | None = Non
     with tempfile.TemporaryDirectory() as tmp:
         train_set, val_set, prior = _datasets(cfg, Path(tmp))
         report.set_common(height_prior=prior)
-        for suffix in cfg.variants:
-            name = f"{cfg.base}{suffix}"
-            for seed in cfg.seeds:
-                if report.done(variant=suffix, seed=seed):
-                    continue
-                start = time.perf_counter()
-                run = train_distance(name, train_set, cfg.train_config(seed, progress=progress), loss_cfg,
-                                     max_distance=cfg.max_distance, **cfg.model_options)
-                seconds = time.perf_counter() - start
-                result = evaluate_distance(run.model, val_set, cfg.conf_threshold, height_prior=prior)
-                ranging = {k: dict(rmse=v["rmse"], rmse_bins=[b["rmse"] for b in v["per_bin"]], count=v["count"])
-                           for k, v in result.ranging.items()}
-                report.add(dict(variant=suffix, seed=seed, name=name, **_scores(result.model),
-                                map50=result.detection["map50"], ranging=ranging,
-                                pinhole={k: _scores(v) for k, v in result.baselines.items()},
-                                params=utils.count_parameters(run.model), train_seconds=seconds,
-                                history=run.history))
-                if progress:
-                    print(f"{name} seed {seed}: RMSE at the true boxes {ranging['learnt']['rmse']:.3f} m "
-                          f"(pinhole {ranging['pinhole_height']['rmse']:.3f} m); on {result.model['count']} "
-                          f"matched detections {result.model['rmse']:.3f} m; mAP@0.5 {result.detection['map50']:.3f}",
-                          flush=True)
+        for suffix, name, seed in cfg.todo(report):
+            start = time.perf_counter()
+            run = train_distance(name, train_set, cfg.train_config(seed, progress=progress), loss_cfg,
+                                 max_distance=cfg.max_distance, **cfg.model_options)
+            seconds = time.perf_counter() - start
+            result = evaluate_distance(run.model, val_set, cfg.conf_threshold, height_prior=prior)
+            ranging = {k: dict(rmse=v["rmse"], rmse_bins=[b["rmse"] for b in v["per_bin"]], count=v["count"])
+                       for k, v in result.ranging.items()}
+            report.add(dict(variant=suffix, seed=seed, name=name, **_scores(result.model),
+                            map50=result.detection["map50"], ranging=ranging,
+                            pinhole={k: _scores(v) for k, v in result.baselines.items()},
+                            params=utils.count_parameters(run.model), train_seconds=seconds,
+                            history=run.history))
+            if progress:
+                print(f"{name} seed {seed}: RMSE at the true boxes {ranging['learnt']['rmse']:.3f} m "
+                      f"(pinhole {ranging['pinhole_height']['rmse']:.3f} m); on {result.model['count']} "
+                      f"matched detections {result.model['rmse']:.3f} m; mAP@0.5 {result.detection['map50']:.3f}",
+                      flush=True)
     return report.write()
 
 
