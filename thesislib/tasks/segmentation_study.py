@@ -49,6 +49,8 @@ class SegmentationStudy(study.Budget):
             as the resolved count.
     """
 
+    # Every budget field is set here, also where it equals study.Budget's default: the
+    # recorded results file holds these values, and they must not move with the base class.
     steps: int = 450
     batch_size: int = 1
     optimizer: str = "adam"
