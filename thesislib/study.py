@@ -19,13 +19,16 @@ so every results file has the same shape and every "±" in the book means the sa
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, NamedTuple
+from typing import Any, Callable, Iterable, NamedTuple, TypeVar
+
+import torch
 
 from thesislib import utils
 from thesislib.checkpoint import atomic_write
@@ -97,6 +100,26 @@ class Budget:
         return TrainConfig(max_steps=self.steps, batch_size=self.batch_size, optimizer=self.optimizer, lr=self.lr,
                            betas=self.betas, lr_schedule=self.lr_schedule, warmup_steps=self.warmup_steps,
                            final_lr_ratio=self.final_lr_ratio, seed=seed, **options)
+
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def deterministic(run_study: F) -> F:
+    """Decorate a chapter's ``run_study(cfg, ...)``: it runs with deterministic kernels at
+    ``cfg.threads`` threads, and the caller's thread count is restored after it (a notebook's
+    later cells keep their own)."""
+
+    @functools.wraps(run_study)
+    def wrapper(cfg: Budget, *args, **kwargs):
+        before = torch.get_num_threads()
+        utils.set_deterministic(True, threads=cfg.threads)
+        try:
+            return run_study(cfg, *args, **kwargs)
+        finally:
+            torch.set_num_threads(before)
+
+    return wrapper  # type: ignore[return-value]
 
 
 # --------------------------------------------------------------------------------- the file

@@ -27,7 +27,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from thesislib import models, utils
+from thesislib import models
 from thesislib.config import ConfigError, Verb, check_choice
 from thesislib.data import depth as depth_data
 from thesislib.tasks import depth as task
@@ -131,7 +131,6 @@ def _study_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _study(config: depth_study.DepthStudy, args: argparse.Namespace) -> int:
-    utils.set_deterministic(True, threads=utils.default_threads())  # the same bits on a rerun
     depth_study.run_study(config, args.out)
     print(f"wrote {args.out}")
     return 0

@@ -72,6 +72,7 @@ class DepthStudy(study.Budget):
 PROTOCOL = dict(min_depth=1e-3, max_depth=80.0, crop=None)
 
 
+@study.deterministic
 def run_study(cfg: DepthStudy = DepthStudy(), out: str | Path | None = None, progress: bool = False) -> dict[str, Any]:
     """Train every model with every seed (:class:`DepthStudy`) and write the results file
     (``thesislib.study``): one run per (model, seed) holding its ``evaluations``, one per

@@ -29,7 +29,7 @@ from pathlib import Path
 import torch
 import yaml
 
-from thesislib import models, study, utils
+from thesislib import models, study
 from thesislib.config import ConfigError, Verb, check_choice, parse_overrides
 from thesislib.data.detection import DetectionDataset, kitti_moderate, synthroad_detection
 from thesislib.engine import TrainConfig
@@ -206,11 +206,7 @@ def _study_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _study(cfg: detection_study.DetectionStudy, args: argparse.Namespace) -> int:
-    torch.set_num_threads(utils.default_threads())  # OMP_NUM_THREADS, else 2; the file records it
-    try:
-        report = detection_study.run_study(cfg, out=args.out, progress=True)
-    except study.StudyError as error:  # an --out holding another study's runs
-        raise ConfigError(str(error)) from error
+    report = detection_study.run_study(cfg, out=args.out, progress=True)  # a StudyError is a ConfigError
     for row in detection_study.summary_rows(report):
         print(f"{row['thesis_name']:<34} mAP@0.5 {row['map50']:.3f} ± {row['map50_std']:.3f}   "
               f"Δ vs YOLOv5 {row['delta_map50']:+.3f} ± {row['delta_map50_std']:.3f}")

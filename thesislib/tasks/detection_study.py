@@ -118,6 +118,7 @@ def paired_verdict(delta: float, spread: float) -> str:
     return "larger than twice its spread over seeds" if beyond else "not larger than twice its spread over seeds"
 
 
+@study.deterministic
 def run_study(cfg: DetectionStudy = DetectionStudy(), out: str | Path | None = None,
               progress: bool = False, command: str | None = None) -> dict:
     """Train and evaluate every variant for every seed; the results file is ``out``.

@@ -37,7 +37,6 @@ from thesislib.data.detection import DISTANCE_KINDS, DetectionDataset, kitti_mod
 from thesislib.engine import TrainConfig
 from thesislib.geometry import fit_height_prior
 from thesislib.losses.yolo import YOLOLossConfig
-from thesislib.study import StudyError
 from thesislib.tasks import distance as task
 from thesislib.tasks import distance_study
 
@@ -191,10 +190,8 @@ def _eval(cfg: DistanceEvalConfig, args: argparse.Namespace) -> int:
 
 
 def _study(cfg: distance_study.DistanceStudy, args: argparse.Namespace) -> int:
-    try:
-        report = distance_study.run_study(cfg, out=args.out or "results/distance_ablation.json", progress=True)
-    except StudyError as error:  # --out holds another study or config: named, nothing overwritten
-        raise ConfigError(str(error)) from error
+    # a StudyError (--out holds another study or config) is a ConfigError: named, nothing overwritten
+    report = distance_study.run_study(cfg, out=args.out or "results/distance_ablation.json", progress=True)
     for row in distance_study.summary_rows(report):
         print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()})
     return 0

@@ -84,6 +84,7 @@ def _scores(report: dict) -> dict:
                 missed=report["missed"], false=report["false"])
 
 
+@study.deterministic
 def run_study(cfg: DistanceStudy = DistanceStudy(), out: str | Path | None = None,
               progress: bool = False, command: str | None = None) -> dict:
     """Train and evaluate every variant for every seed; write the report to ``out`` (JSON).

@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import torch
 
 from thesislib import models, study, utils
 from thesislib.data.frame import SEMANTIC_CLASSES
@@ -44,9 +43,6 @@ class SegmentationStudy(study.Budget):
         train_frames, test_frames, data_seed, augment: the SynthRoad splits
             (``data.segmentation.synthroad_segmentation_splits``).
         model_kwargs: per model name, config overrides for ``models.create``.
-        threads: torch's CPU threads (float sums are split by thread, so a run repeats bit
-            for bit only at the same count); ``None``: ``utils.default_threads()``, recorded
-            as the resolved count.
     """
 
     # Every budget field is set here, also where it equals study.Budget's default: the
@@ -67,7 +63,6 @@ class SegmentationStudy(study.Budget):
     augment: bool = True
     data_seed: int = 0
     model_kwargs: dict = field(default_factory=dict)
-    threads: int | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -80,12 +75,9 @@ class SegmentationStudy(study.Budget):
         stray = [m for m in self.model_kwargs if m not in self.models]
         if stray:
             raise ValueError(f"model_kwargs names {stray}, which are not among models {list(self.models)}")
-        if self.threads is None:
-            object.__setattr__(self, "threads", utils.default_threads())
-        if self.threads < 1:
-            raise ValueError(f"threads={self.threads}: at least one thread")
 
 
+@study.deterministic
 def run_study(cfg: SegmentationStudy = SegmentationStudy(), out: str | Path | None = None,
               progress: bool = False) -> dict[str, Any]:
     """Train and evaluate every model × size × seed of ``cfg`` through ``study.Report``.
@@ -93,21 +85,12 @@ def run_study(cfg: SegmentationStudy = SegmentationStudy(), out: str | Path | No
     Each run records per-class IoU and mIoU (Eq. 3.36) on the held-out frames, the test
     loss, the parameter count, the training time and the last training loss; the file is
     rewritten after every run, and started again with the same config the study skips the
-    runs already in it. ``cfg.threads`` sets torch's thread count for the study (the
-    caller's count is restored after it).
+    runs already in it; it runs at ``cfg.threads`` threads (``study.deterministic``).
 
     Returns:
         The report (``study.Report.as_dict``); the file at ``out`` if given.
     """
-    threads = torch.get_num_threads()  # restored after: a notebook's later cells keep their own count
-    utils.set_deterministic(True, threads=cfg.threads)
-    try:
-        return _run_study(cfg, study.Report(STUDY, cfg, out, key=("model", "size", "seed")), progress)
-    finally:
-        torch.set_num_threads(threads)
-
-
-def _run_study(cfg: SegmentationStudy, report: study.Report, progress: bool) -> dict[str, Any]:
+    report = study.Report(STUDY, cfg, out, key=("model", "size", "seed"))
     report.set_common(classes=list(SEMANTIC_CLASSES))
     for size in cfg.sizes:
         todo = [(name, seed) for name in cfg.models for seed in cfg.seeds

@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from thesislib import models, utils
+from thesislib import models
 from thesislib.checkpoint import load_checkpoint
 from thesislib.config import ConfigError, Verb, check_choice
 from thesislib.data import mot
@@ -277,7 +277,6 @@ def _study_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _study(cfg: tracking_study.TrackingStudy, args: argparse.Namespace) -> int:
-    utils.set_deterministic(True, threads=utils.default_threads())  # OMP_NUM_THREADS, else 2
     report = tracking_study.run_study(cfg, args.out, progress=True)
     for run in report["runs"]:
         for row, r in run["rows"].items():

@@ -116,6 +116,7 @@ def _train_siamrpn(cfg: TrackingStudy, train_drives, test_drives, progress: bool
     return model, evaluation
 
 
+@study.deterministic
 def run_study(cfg: TrackingStudy = TrackingStudy(), out: str | Path | None = None, progress: bool = False,
               command: str | None = None) -> dict:
     """Train, choose thresholds, track and score (module docstring); write ``out`` (JSON).
