@@ -16,11 +16,14 @@ records the command, machine, versions and code state (notebooks included) of ev
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -82,18 +85,9 @@ def run_variant(path: Path, variant: str, timeout: int, store: bool = False) -> 
     else:
         raise ValueError(f"{path}: no cell tagged 'parameters' to inject {injected!r} after")
     notebook.cells.append(nbformat.v4.new_code_cell(REPORT))
-    saved = {k: os.environ.get(k) for k in env_overrides}
-    os.environ.update(env_overrides)  # the kernel inherits this process' environment
     start = time.perf_counter()
-    try:
-        NotebookClient(notebook, timeout=timeout, allow_errors=True, kernel_name="python3",
-                       resources={"metadata": {"path": str(path.parent)}}).execute()
-    finally:
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
+    NotebookClient(notebook, timeout=timeout, allow_errors=True, kernel_name="python3",
+                   resources={"metadata": {"path": str(path.parent)}}).execute()  # the kernel inherits os.environ
     seconds = time.perf_counter() - start
     errors = [o.get("evalue", "") for c in notebook.cells if c.cell_type == "code"
               for o in c.outputs if o.get("output_type") == "error"]
@@ -105,8 +99,24 @@ def run_variant(path: Path, variant: str, timeout: int, store: bool = False) -> 
     differ = [] if variant == "default" else compared_cells_that_differ(stored, notebook)
     threads = env_overrides.get("OMP_NUM_THREADS", os.environ.get("OMP_NUM_THREADS", "2"))  # utils.default_threads
     return {"notebook": path.name, "variant": variant, "env": env_overrides, "threads": int(threads),
-            "cpu_capability": torch.backends.cpu.get_cpu_capability(), "injected": injected,
+            "cpu_capability": env_overrides.get("ATEN_CPU_CAPABILITY", torch.backends.cpu.get_cpu_capability()),
+            "injected": injected,
             "seconds": round(seconds, 1), "checks": checks, "errors": errors, "compared_cells_that_differ": differ}
+
+
+@contextlib.contextmanager
+def environment(overrides: dict[str, str]):
+    """``os.environ`` with ``overrides`` (kernels started inside inherit it), restored after."""
+    saved = {k: os.environ.get(k) for k in overrides}
+    os.environ.update(overrides)
+    try:
+        yield
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
 
 
 @dataclass(frozen=True)
@@ -123,6 +133,8 @@ def main(argv=None) -> int:
     parser.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), default=list(VARIANTS))
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--timeout", type=int, default=1800, help="seconds per cell")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="notebooks executed at once (each kernel takes OMP_NUM_THREADS threads)")
     parser.add_argument("--store", action="store_true",
                         help="write the 'default' run's outputs into the notebook (what `make notebooks` does)")
     args = parser.parse_args(argv)
@@ -130,15 +142,21 @@ def main(argv=None) -> int:
     command = "python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
     report = study.Report("notebook-variants", VariantsStudy(timeout=args.timeout), args.out,
                           key=("notebook", "variant"), command=command)
-    for variant in args.variants:
-        for path in args.notebooks:
-            if report.done(notebook=path.name, variant=variant):
-                continue
-            run = run_variant(path, variant, args.timeout, args.store)
+    lock = threading.Lock()
+
+    def run_and_record(path: Path, variant: str) -> None:
+        run = run_variant(path, variant, args.timeout, args.store)
+        with lock:  # one writer at a time: the file is rewritten whole after every run
             report.add({**run, "command": command})  # a file may gather several invocations
-            values = ", ".join(f"{c['label']} {c['value']:.3f}" for c in run["checks"])
-            print(f"{path.name} [{variant}] {run['seconds']:.0f} s: {values}; {len(run['errors'])} errors; "
-                  f"compared cells that differ: {run['compared_cells_that_differ']}", flush=True)
+        values = ", ".join(f"{c['label']} {c['value']:.3f}" for c in run["checks"])
+        print(f"{path.name} [{variant}] {run['seconds']:.0f} s: {values}; {len(run['errors'])} errors; "
+              f"compared cells that differ: {run['compared_cells_that_differ']}", flush=True)
+
+    for variant in args.variants:  # a variant's environment is set once for all its kernels
+        todo = [p for p in args.notebooks if not report.done(notebook=p.name, variant=variant)]
+        with environment(VARIANTS[variant][0]), ThreadPoolExecutor(max_workers=args.jobs) as pool:
+            for future in [pool.submit(run_and_record, path, variant) for path in todo]:
+                future.result()
     return 0
 
 
