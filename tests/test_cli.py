@@ -90,3 +90,33 @@ def test_nested_config_keeps_its_default_instance_and_takes_dotted_keys(tmp_path
     assert "train.lr (float) = 1.0" in describe(Run)
     with pytest.raises(ConfigError, match=r"unknown TrainConfig key\(s\) train\.max_step;"):
         parse_overrides(Run, overrides=["train.max_step=5"])
+
+
+def test_every_chapter_offers_the_same_verbs_driven_by_dataclasses():
+    """The CLI contract: train, eval and study in every chapter, each verb's config a
+    dataclass whose keys its --help lists, and no verb that mirrors config fields as flags."""
+    import dataclasses
+    import importlib
+    import typing
+
+    from thesislib.cli import CHAPTERS
+    from thesislib.config import describe
+
+    parser = build_parser()
+    for chapter, (_, module_name) in CHAPTERS.items():
+        module = importlib.import_module(module_name)
+        verbs = {verb.name: verb for verb in module.VERBS}
+        assert {"train", "eval", "study"} <= set(verbs), (chapter, sorted(verbs))
+        for verb in verbs.values():
+            if verb.config is None:
+                continue
+            assert dataclasses.is_dataclass(verb.config), (chapter, verb.name)
+            sub = parser._subparsers._group_actions[0].choices[chapter]._subparsers._group_actions[0].choices[verb.name]
+            help_text = sub.format_help()
+            assert describe(verb.config) in help_text, (chapter, verb.name)
+            flags = {o for action in sub._actions for o in action.option_strings if o.startswith("--")}
+            hints = typing.get_type_hints(verb.config)  # a nested config (``data.*`` keys) is no mirror
+            plain = [f.name for f in dataclasses.fields(verb.config) if not dataclasses.is_dataclass(hints[f.name])]
+            mirrored = {f"--{name.replace('_', '-')}" for name in plain} & flags
+            assert mirrored <= {"--config"}, (chapter, verb.name, mirrored)
+            assert flags <= {"--help", "--config", "--data", "--out", "--checkpoint", "--format"}, (chapter, verb.name, flags)
