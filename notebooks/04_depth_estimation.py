@@ -294,7 +294,10 @@ for name, history in histories.items():
 # records the held-out scores at several steps, and writes them with the command, versions
 # and machine to `results/depth_ablation.json`. Regenerate it with
 # `python -m thesislib depth study --out results/depth_ablation.json` (tens of minutes on
-# two cores). Mean ± standard deviation over the seeds:
+# two cores). Since the library's one study pipeline (issue 14) the file is a one-thread run (its
+# `provenance` records the thread count); the two-thread file it replaced trained the same code,
+# and its digits differ by the spread between thread counts, not by a change of method.
+# Mean ± standard deviation over the seeds:
 
 # %%
 ablation = study.load("../results/depth_ablation.json", study="depth")
