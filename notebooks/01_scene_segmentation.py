@@ -469,7 +469,7 @@ for n in ("segnet", "unet", "segcaps-pa"):
 # %%
 long_run = study.load(LONG_RESULTS, study=study_task.STUDY)
 print("from", LONG_RESULTS, "| command:", long_run["command"], "| code", long_run["provenance"]["code"],
-      "| threads:", long_run["config"]["threads"])
+      "| threads:", long_run["provenance"]["torch_threads"])
 steps_ratio = long_run["config"]["steps"] / report["config"]["steps"]
 rows = [[r["model"], long_run["config"]["steps"], *r["iou"], r["miou"],
          r["miou"] - summary[(r["model"], r["size"])]["miou"].mean if (r["model"], r["size"]) in summary else float("nan")]
